@@ -1,0 +1,201 @@
+"""The navigation task: mechanics, rewards and ends, geometry, start sets, the TorchRL env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from envs import navigation as nav
+from envs.torchrl_env import make_env
+
+ARENA = nav.Arena()
+
+
+def one_hot(a: int) -> torch.Tensor:
+    return torch.nn.functional.one_hot(torch.tensor(a), 5)
+
+
+def step_from(env, pose, action):
+    td = env.reset(TensorDict(start_pose=torch.tensor(pose, dtype=torch.float64)))
+    return env.step(td.set("action", one_hot(action)))
+
+
+def replay(actions):
+    """A policy that plays ``actions`` in order."""
+    it = iter(actions)
+
+    def policy(td):
+        return td.set("action", next(it))
+
+    return policy
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env(seed=0)
+
+
+def test_check_env_specs(env):
+    check_env_specs(env)
+    assert env.observation_spec["observation"].dtype == torch.float32
+    assert env.action_spec.shape == (5,)
+    assert env.reward_spec.dtype == torch.float32
+
+
+def test_deterministic_for_a_seed():
+    a = make_env(seed=3).rollout(40, break_when_any_done=False)
+    b = make_env(seed=3).rollout(40, policy=replay(a["action"]), break_when_any_done=False)
+    torch.testing.assert_close(a["next", "observation"], b["next", "observation"])
+    c = make_env(seed=4).rollout(1)
+    assert not torch.equal(a["observation"][0], c["observation"][0])
+
+
+@pytest.mark.parametrize("action", range(5))
+def test_each_action_turns_and_steps(env, action):
+    pose = np.array([-0.6, -0.6, 0.3])
+    out = step_from(env, pose, action)["next"]
+    after = env.physics.agent_pose()
+    turn = np.deg2rad(nav.DEFAULT_TURN_ANGLES[action])
+    expected_xy = pose[:2] + 0.15 * np.array([np.cos(0.3 + turn), np.sin(0.3 + turn)])
+    np.testing.assert_allclose(after[:2], expected_xy, atol=1e-4)
+    assert abs(nav.wrap_angle(after[2] - 0.3 - turn)) < 1e-3
+    assert out["reward"].item() == 0 and not out["done"].item()
+    # the observation is the local view of the pose actually reached
+    np.testing.assert_allclose(out["observation"].numpy(), ARENA.local_view(after), atol=1e-5)
+
+
+def test_goal_gives_plus_one_and_terminates(env):
+    out = step_from(env, [0.45, 0.45, np.pi / 4], 2)["next"]
+    assert out["reward"].item() == 1.0
+    assert out["terminated"].item() and out["done"].item() and not out["truncated"].item()
+
+
+@pytest.mark.parametrize(
+    "pose, touched",
+    [([0.9, -0.5, 0.0], "wall_east"), ([-0.5, 0.9, np.pi / 2], "wall_north"), ([-0.42, -0.05, 0.0], "obstacle")],
+)
+def test_collision_gives_minus_one_and_terminates(env, pose, touched):
+    out = step_from(env, pose, 2)["next"]
+    assert env.physics.touched() == touched
+    assert out["reward"].item() == -1.0
+    assert out["terminated"].item() and not out["truncated"].item()
+
+
+def test_graze_during_the_move_counts():
+    # Moving down-right past the obstacle's top-right corner, the path comes within 0.045 of it
+    # (agent radius 0.05): a brief contact, although both the start and the end pose are free.
+    env = make_env(seed=0, step_size=0.3)
+    corner = np.array(ARENA.obstacle) + ARENA.obstacle_size
+    start = [corner[0] - 0.04, corner[1] + 0.1036, 0.0]
+    out = step_from(env, start, 1)["next"]
+    assert ARENA.is_free(np.array(start[:2])) and ARENA.is_free(env.physics.agent_pose()[:2])
+    assert out["reward"].item() == -1.0 and env.physics.touched() == "obstacle"
+    assert out["terminated"].item()
+
+
+def test_step_limit_truncates():
+    env = make_env(seed=0, step_limit=4)
+    # +90 then -90, twice: a zig-zag that stays in free space
+    td = env.reset(TensorDict(start_pose=torch.tensor([-0.6, 0.5, 0.0])))
+    policy = replay([one_hot(a) for a in (4, 0, 4, 0)])
+    roll = env.rollout(10, policy=policy, tensordict=td, auto_reset=False)
+    assert roll.shape == (4,)
+    assert roll["next", "truncated"][-1].item() and not roll["next", "terminated"][-1].item()
+    assert roll["next", "reward"].sum().item() == 0
+
+
+def test_pose_round_trip():
+    rng = np.random.default_rng(0)
+    poses = np.stack([ARENA.sample_start(rng) for _ in range(500)])
+    back = ARENA.pose_from_local_view(ARENA.local_view(poses))
+    np.testing.assert_allclose(back[:, :2], poses[:, :2], atol=1e-9)
+    np.testing.assert_allclose(nav.wrap_angle(back[:, 2] - poses[:, 2]), 0, atol=1e-9)
+
+
+def test_local_view_bearings_in_range():
+    poses = np.random.default_rng(1).uniform(-1, 1, size=(1000, 3)) * [1, 1, 10]
+    view = ARENA.local_view(poses)
+    assert np.all(view[:, [1, 3]] > -np.pi) and np.all(view[:, [1, 3]] <= np.pi)
+    assert nav.wrap_angle(-np.pi) == np.pi
+
+
+def test_reset_to_given_pose(env):
+    pose = torch.tensor([0.2, -0.7, 1.0])
+    td = env.reset(TensorDict(start_pose=pose))
+    np.testing.assert_allclose(td["observation"].numpy(), ARENA.local_view(pose.numpy()), atol=1e-6)
+
+
+def test_random_starts_are_free_and_outside_goal():
+    env = make_env(seed=7)
+    for _ in range(50):
+        env.reset()
+        pose = env.physics.agent_pose()
+        assert ARENA.is_free(pose[:2]) and not ARENA.in_goal(pose[:2])
+
+
+def test_test_starts_fixed_free_and_distinct():
+    a, b = nav.test_starts(100, seed=0), nav.test_starts(100, seed=0)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (100, 3)
+    assert ARENA.is_free(a[:, :2]).all() and not ARENA.in_goal(a[:, :2]).any()
+    assert not np.array_equal(a, nav.test_starts(100, seed=1))
+    val = nav.validation_starts(100, seed=0)
+    assert not np.isin(a, val).any()
+    # training starts of a seeded env are not the test set
+    env = make_env(seed=0)
+    train = []
+    for _ in range(5):
+        env.reset()
+        train.append(env.physics.agent_pose())
+    train = np.stack(train)
+    assert not np.isin(train[:, :2], a[:, :2]).any()
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"goal": (-0.05, -0.05)}, "goal"),
+        ({"goal": (0.2, 0.2)}, "goal"),
+        ({"step_size": 0.0}, "step_size"),
+        ({"step_size": -1.0}, "step_size"),
+        ({"turn_angles": (0, 90)}, "turn_angles"),
+        ({"goal": (0.95, 0.0)}, "goal"),
+        ({"obstacle_size": -0.1}, "obstacle_size"),
+        ({"step_limit": 0}, "step_limit"),
+        ({"observation_noise": -0.1}, "observation_noise"),
+    ],
+)
+def test_invalid_task_kwargs(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        make_env(**kwargs)
+
+
+def test_unknown_task_kwarg():
+    with pytest.raises(TypeError, match="goall"):
+        make_env(goall=(0, 0))
+
+
+def test_bad_start_pose(env):
+    with pytest.raises(ValueError, match="start_pose"):
+        env.reset(TensorDict(start_pose=torch.tensor([*ARENA.obstacle, 0.0])))
+
+
+@pytest.mark.parametrize("action", [[1, 1, 0, 0, 0], [0, 0, 0, 0], [0.5, 0.5, 0, 0, 0], [0, 0, 0, 0, 0]])
+def test_wrong_action(env, action):
+    td = env.reset()
+    with pytest.raises(ValueError, match="one-hot"):
+        env.step(td.set("action", torch.tensor(action)))
+
+
+def test_noise_is_seeded_and_changes_outcomes():
+    kwargs = dict(observation_noise=0.01, actuation_noise=0.05)
+    actions = [one_hot(i % 5) for i in range(10)]
+    runs = []
+    for seed in (0, 0, 1):
+        env = make_env(seed=seed, **kwargs)
+        runs.append(env.rollout(10, policy=replay(actions), break_when_any_done=False))
+    torch.testing.assert_close(runs[0]["next", "observation"], runs[1]["next", "observation"])
+    assert not torch.allclose(runs[0]["next", "observation"], runs[2]["next", "observation"])
