@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import inspect
 import math
 import os
 import xml.etree.ElementTree as ET
@@ -380,3 +381,22 @@ def reach(
         n_sub_steps=N_SUB_STEPS,
         legacy_step=False,
     )
+
+
+def task_config(**task_kwargs) -> dict:
+    """Every argument of :func:`reach` but ``random``, defaults filled in: the identity of a
+    task, stored with the models trained on it and compared when they are loaded."""
+    arena_fields = {f.name for f in dataclasses.fields(Arena)}
+    params = inspect.signature(reach).parameters
+    defaults = {k: p.default for k, p in params.items() if p.kind is p.KEYWORD_ONLY or k == "step_limit"}
+    defaults.pop("random")
+    unknown = set(task_kwargs) - arena_fields - set(defaults)
+    if unknown:
+        raise TypeError(f"unknown navigation task arguments: {sorted(unknown)}")
+    arena = Arena(**{k: v for k, v in task_kwargs.items() if k in arena_fields})
+    config = {
+        **defaults,
+        **{k: v for k, v in task_kwargs.items() if k not in arena_fields},
+        **dataclasses.asdict(arena),
+    }
+    return {k: [float(x) for x in v] if isinstance(v, tuple | list) else v for k, v in sorted(config.items())}

@@ -1,0 +1,150 @@
+"""TD(λ) value and slope targets (E4, E5) as a TorchRL value estimator."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from contextlib import nullcontext
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.objectives.value.advantages import ValueEstimatorBase
+
+from ebnn_rl import functional as F
+from ebnn_rl import keys
+
+
+class TDLambdaSlopeEstimator(ValueEstimatorBase):
+    """Writes ``Q̂_t`` (E4, TorchRL's TD(λ) return) and ``∇̂_t`` (E5) for ``[*B, T]`` trajectories.
+
+    The value network maps observations to action values ``Q(s, ·)`` ``[*B, A]``: a TorchRL
+    module in the ``QValueActor`` mould (reads ``observation``, writes ``action_value``), or any
+    callable ``observation -> action values``. At every next state it gives
+    ``V(s_{t+1}) = max_a Q(s_{t+1}, a)`` and ``g_{t+1} = ∂Q(s, a*)/∂s`` for the greedy ``a*``:
+    read from ``action_value_grad`` ``[*B, A, d]`` when the network writes it (an approximator
+    with its own gradients, such as :class:`~ebnn_rl.instance_q.LocalQuadraticQ`), by autograd
+    otherwise. Targets are detached. The explainer's ``model_jacobian`` and
+    ``reward_gradient`` must be in the data; the end of the data (a sampled slice) is a cut.
+
+    Args:
+        gamma: discount ``γ`` (paper: 0.8).
+        lmbda: trace parameter ``λ`` (paper: 0.7).
+        value_network: the (target) Q network.
+        time_dim: the time dimension of the data; default: the one named ``"time"``, else the last.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys:
+        observation: NestedKey = keys.OBSERVATION
+        action_value: NestedKey = keys.ACTION_VALUE
+        action_value_grad: NestedKey = keys.ACTION_VALUE_GRAD
+        reward: NestedKey = keys.REWARD
+        done: NestedKey = keys.DONE
+        terminated: NestedKey = keys.TERMINATED
+        model_jacobian: NestedKey = keys.MODEL_JACOBIAN
+        reward_gradient: NestedKey = keys.REWARD_GRADIENT
+        value_target: NestedKey = keys.VALUE_TARGET
+        slope_target: NestedKey = keys.SLOPE_TARGET
+        # unused, kept so TorchRL's loss plumbing (which forwards these names) finds them
+        advantage: NestedKey = "advantage"
+        value: NestedKey = keys.ACTION_VALUE
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
+        sample_log_prob: NestedKey = "sample_log_prob"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        *,
+        gamma: float,
+        lmbda: float,
+        value_network: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor],
+        time_dim: int | None = None,
+        device: torch.device | None = None,
+    ):
+        F._check_unit_interval(gamma=gamma, lmbda=lmbda)
+        if value_network is None or not callable(value_network):
+            raise TypeError("value_network must be a module mapping observations to action values")
+        super().__init__(value_network=value_network, differentiable=False, device=device)
+        self.register_buffer("gamma", torch.tensor(float(gamma)))
+        self.register_buffer("lmbda", torch.tensor(float(lmbda)))
+        self.time_dim = time_dim
+
+    @property
+    def in_keys(self):
+        k = self.tensor_keys
+        return [
+            ("next", k.observation),
+            ("next", k.reward),
+            ("next", k.done),
+            ("next", k.terminated),
+            k.model_jacobian,
+            k.reward_gradient,
+        ]
+
+    @property
+    def out_keys(self):
+        return [self.tensor_keys.value_target, self.tensor_keys.slope_target]
+
+    def forward(
+        self, tensordict: TensorDictBase, *, params=None, target_params: TensorDictBase | None = None, **kwargs
+    ) -> TensorDictBase:
+        """Writes ``value_target`` ``[*B, T, 1]`` and ``slope_target`` ``[*B, T, d]``."""
+        value_target, slope_target = self.estimate(tensordict, target_params=target_params)
+        tensordict.set(self.tensor_keys.value_target, value_target)
+        tensordict.set(self.tensor_keys.slope_target, slope_target)
+        return tensordict
+
+    def value_estimate(self, tensordict, target_params=None, next_value=None, **kwargs) -> torch.Tensor:
+        """``Q̂`` only (``[*B, T, 1]``), for losses that ask TorchRL's way."""
+        return self.estimate(tensordict, target_params=target_params)[0]
+
+    def estimate(self, tensordict: TensorDictBase, *, target_params=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(Q̂, ∇̂)`` for the trajectories in ``tensordict``, without writing them."""
+        k = self.tensor_keys
+        reward, done, terminated = (self._get(tensordict, ("next", key)) for key in (k.reward, k.done, k.terminated))
+        jacobian, reward_grad = self._get(tensordict, k.model_jacobian), self._get(tensordict, k.reward_gradient)
+        next_obs = self._get(tensordict, ("next", k.observation))
+        time_dim = self._get_time_dim(None, tensordict) - tensordict.ndim - 1
+        value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params)
+        value_target = F.td_lambda_value_estimate(
+            self.gamma, self.lmbda, value, reward.to(value.dtype), done, terminated, time_dim=time_dim
+        )
+        slope_target = F.td_lambda_slope_estimate(
+            self.gamma, self.lmbda, grad, reward_grad, jacobian, done, terminated, time_dim=time_dim
+        )
+        return value_target, slope_target
+
+    def next_state_value_and_grad(self, observation: torch.Tensor, *, target_params=None):
+        """``V(s) = max_a Q(s, a)`` ``[*B, 1]`` and ``g = ∂Q(s, a*)/∂s`` ``[*B, d]``, detached."""
+        F._check_finite(**{"next observation": observation})
+        obs = observation.detach().requires_grad_(True)
+        context = target_params.to_module(self.value_network) if target_params is not None else nullcontext()
+        with context, torch.enable_grad():
+            action_value, action_value_grad = self._action_values(obs)
+            value, best = action_value.max(-1, keepdim=True)
+            if action_value_grad is None:
+                (grad,) = torch.autograd.grad(value.sum(), obs)
+            else:
+                index = best.unsqueeze(-1).expand(*best.shape, action_value_grad.shape[-1])
+                grad = action_value_grad.gather(-2, index).squeeze(-2)
+        return value.detach(), grad.detach()
+
+    def _action_values(self, obs: torch.Tensor):
+        k = self.tensor_keys
+        net = self.value_network
+        if isinstance(net, TensorDictModuleBase):
+            out = net(TensorDict({k.observation: obs}, batch_size=obs.shape[:-1]))
+            action_value = out.get(k.action_value, None)
+            if action_value is None:
+                raise KeyError(f"the value network wrote no {k.action_value!r} (its out_keys: {net.out_keys})")
+            return action_value, out.get(k.action_value_grad, None)
+        return net(obs), None
+
+    def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(f"{type(self).__name__} needs {key!r} in the input tensordict")
+        return value

@@ -1,0 +1,216 @@
+"""EBNN's math as pure tensor functions (DESIGN section 4, equations E2-E5).
+
+Conventions, as in ``torchrl.objectives.value.functional``: trajectories are ``[*B, T, F]`` with
+time at ``time_dim`` (default ``-2``, the dimension before the features); ``done[..., t]``
+marks the last step of an episode (or a cut: truncation, the end of a sampled slice) and
+``terminated[..., t]`` a true ending, after which nothing is bootstrapped. Slopes are row
+vectors: ``(v J)_j = Σ_i v_i J_ij`` with ``J[i, j] = ∂s'_i/∂s_j``.
+
+Reference: Mitchell & Thrun (1993), "Explanation-Based Neural Network Learning for Robot
+Control", NIPS 5, sections 2.3 (LOB*) and 2.4 (Eq. 1 and its derivative).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torchrl.objectives.value.functional import td_lambda_return_estimate
+
+__all__ = [
+    "n_step_accuracy",
+    "one_step_accuracy",
+    "prediction_error",
+    "td_lambda_slope_estimate",
+    "td_lambda_value_estimate",
+    "wrap_angle",
+]
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """``wrap(θ) = π − ((π − θ) mod 2π)`` in (−π, π]; derivative 1 everywhere but at the cut."""
+    return math.pi - torch.remainder(math.pi - angle, 2 * math.pi)
+
+
+def _check_unit_interval(**values) -> None:
+    for name, value in values.items():
+        v = torch.as_tensor(value)
+        if not torch.isfinite(v).all() or (v < 0).any() or (v > 1).any():
+            raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+
+
+def _check_finite(**tensors) -> None:
+    for name, t in tensors.items():
+        if t.dtype.is_floating_point and not torch.isfinite(t).all():
+            raise ValueError(f"{name} has NaN or inf entries")
+
+
+def _check_trailing(name: str, tensor: torch.Tensor, ndim_min: int, trailing: tuple) -> None:
+    if tensor.ndim < ndim_min or tuple(tensor.shape[len(tensor.shape) - len(trailing) :]) != trailing:
+        want = ", ".join(["*B", "T", *map(str, trailing)])
+        raise ValueError(f"{name} must have shape [{want}], got {tuple(tensor.shape)}")
+
+
+def prediction_error(
+    predicted_observation: torch.Tensor,
+    observation: torch.Tensor,
+    predicted_reward: torch.Tensor,
+    reward: torch.Tensor,
+    *,
+    state_scale: float | torch.Tensor = 1.0,
+    reward_scale: float = 1.0,
+    angle_dims: Sequence[int] = (),
+) -> torch.Tensor:
+    """E2's error of one explained step:
+    ``e = ‖(ŝ' − s') / σ_s‖₂ + |r̂ − r| / σ_r``, entries in ``angle_dims`` differenced on the circle.
+
+    Shapes: ``predicted_observation``, ``observation`` ``[*B, d]``; rewards ``[*B, 1]``;
+    ``state_scale`` a scalar or ``[d]``. Returns ``e`` ``[*B, 1]``.
+    """
+    if predicted_observation.shape != observation.shape:
+        raise ValueError(
+            f"predicted_observation {tuple(predicted_observation.shape)} and observation "
+            f"{tuple(observation.shape)} must have the same shape"
+        )
+    if predicted_reward.shape != reward.shape or reward.shape != (*observation.shape[:-1], 1):
+        raise ValueError(
+            f"predicted_reward {tuple(predicted_reward.shape)} and reward {tuple(reward.shape)} "
+            f"must both be [*B, 1] for observations {tuple(observation.shape)}"
+        )
+    state_scale = torch.as_tensor(state_scale, dtype=observation.dtype, device=observation.device)
+    if (state_scale <= 0).any() or not reward_scale > 0:
+        raise ValueError(f"state_scale and reward_scale must be positive, got {state_scale.tolist()}, {reward_scale}")
+    _check_finite(predicted_observation=predicted_observation, observation=observation, reward=reward)
+    delta = predicted_observation - observation
+    if angle_dims:
+        is_angle = torch.zeros(delta.shape[-1], dtype=torch.bool, device=delta.device)
+        is_angle[list(angle_dims)] = True
+        delta = torch.where(is_angle, wrap_angle(delta), delta)
+    return (
+        torch.linalg.vector_norm(delta / state_scale, dim=-1, keepdim=True)
+        + (predicted_reward - reward).abs() / reward_scale
+    )
+
+
+def one_step_accuracy(predicted, observed, max_error: float, **error_kwargs) -> torch.Tensor:
+    """E2, LOB*'s one-step accuracy: ``c = clamp(1 − e / e_max, 0, 1)``.
+
+    ``predicted`` and ``observed`` are ``(ŝ', r̂)`` and ``(s', r)`` pairs of ``[*B, d]`` and
+    ``[*B, 1]`` tensors, ``e`` their :func:`prediction_error` (``error_kwargs`` go to it) and
+    ``e_max = max_error`` the error at which a step is trusted no more. Returns ``[*B, 1]``.
+    """
+    if not max_error > 0 or not math.isfinite(max_error):
+        raise ValueError(f"max_error must be positive and finite, got {max_error!r}")
+    (pred_obs, pred_rew), (obs, rew) = predicted, observed
+    error = prediction_error(pred_obs, obs, pred_rew, rew, **error_kwargs)
+    return (1.0 - error / max_error).clamp(0.0, 1.0)
+
+
+def n_step_accuracy(accuracy: torch.Tensor, done: torch.Tensor, *, time_dim: int = -2) -> torch.Tensor:
+    """E3, LOB*'s n-step accuracy: ``C_t = ∏_{k=t}^{t_end} c_k``, the product of the one-step
+    accuracies from step ``t`` to the last step ``t_end`` of its episode.
+
+    The product restarts after every ``done``, so it works on ``[*B, T, 1]`` batches and on a
+    flat ``"cat"`` layout ``[ΣT, 1]`` of several episodes back to back. An episode running off
+    the end of the data is multiplied to the end of the data. Properties (paper, section 2.3):
+    ``C = 1`` for a perfect theory, non-increasing toward the episode start, ``C >= 0``.
+
+    Shapes: ``accuracy``, ``done`` ``[*B, T, 1]``. Returns ``[*B, T, 1]``.
+    """
+    if accuracy.shape != done.shape:
+        raise ValueError(f"accuracy {tuple(accuracy.shape)} and done {tuple(done.shape)} must have the same shape")
+    if accuracy.ndim < 2:
+        raise ValueError(f"accuracy must have shape [*B, T, 1], got {tuple(accuracy.shape)}")
+    _check_finite(accuracy=accuracy)
+    if (accuracy < 0).any() or (accuracy > 1).any():
+        raise ValueError("accuracy must lie in [0, 1]")
+    acc, done = accuracy.movedim(time_dim, 0), done.movedim(time_dim, 0).bool()
+    out = torch.empty_like(acc)
+    carry = torch.ones_like(acc[0])
+    for t in reversed(range(acc.shape[0])):
+        carry = acc[t] * torch.where(done[t], torch.ones_like(carry), carry)
+        out[t] = carry
+    return out.movedim(0, time_dim)
+
+
+def td_lambda_value_estimate(
+    gamma: float,
+    lmbda: float,
+    next_state_value: torch.Tensor,
+    reward: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+    *,
+    time_dim: int = -2,
+) -> torch.Tensor:
+    """E4 (Eq. 1 with general rewards), computed by TorchRL's ``td_lambda_return_estimate``:
+    ``Q̂_t = r_t + γ (1 − term_t) [(1 − λ) V(s_{t+1}) + λ Q̂_{t+1}]``, with ``Q̂_{t+1}``
+    replaced by ``V(s_{t+1})`` where the episode is cut (``done`` and not ``terminated``).
+
+    Shapes: all ``[*B, T, 1]``; ``next_state_value = V(s_{t+1}) = max_a Q(s_{t+1}, a)``.
+    """
+    _check_unit_interval(gamma=gamma, lmbda=lmbda)
+    for name, t in (("reward", reward), ("done", done), ("terminated", terminated)):
+        if t.shape != next_state_value.shape:
+            raise ValueError(f"{name} {tuple(t.shape)} must match next_state_value {tuple(next_state_value.shape)}")
+    _check_finite(next_state_value=next_state_value, reward=reward)
+    return td_lambda_return_estimate(
+        gamma, lmbda, next_state_value, reward, done.bool(), terminated.bool(), time_dim=time_dim
+    )
+
+
+def td_lambda_slope_estimate(
+    gamma: float,
+    lmbda: float,
+    next_state_value_grad: torch.Tensor,
+    reward_grad: torch.Tensor,
+    model_jacobian: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+    *,
+    time_dim: int = -2,
+) -> torch.Tensor:
+    """E5, the slope target (the derivative of Eq. 1 through the action models):
+
+        ``∇̂_t = ρ_t + γ (1 − term_t) [(1 − λ) g_{t+1} + λ ∇̂_{t+1}] J_t``
+
+    with ``ρ_t = ∂r̂_{a_t}/∂s (s_t)`` (``reward_grad``), ``J_t = ∂M_{a_t}/∂s (s_t)``
+    (``model_jacobian``) and ``g_{t+1} = ∂Q(s, a*_{t+1})/∂s`` at ``s_{t+1}``
+    (``next_state_value_grad``, ``a*`` the greedy action). Where the episode is cut (``done``
+    and not ``terminated``), ``∇̂_{t+1}`` is replaced by ``g_{t+1}``; at a terminal step
+    ``∇̂_t = ρ_t``. The masking is that of TorchRL's ``td_lambda_return_estimate``: the last
+    step of the data is a cut. Unlike the seed's printed formula, ``J_t`` multiplies the ``λ``
+    term too, as the chain rule requires (``∇̂_{t+1}`` is a derivative w.r.t. ``s_{t+1}``).
+
+    Shapes: ``next_state_value_grad``, ``reward_grad`` ``[*B, T, d]``; ``model_jacobian``
+    ``[*B, T, d, d]``; ``done``, ``terminated`` ``[*B, T, 1]``. Returns ``[*B, T, d]``.
+    Vectorised over the batch; a reverse loop over time only.
+    """
+    _check_unit_interval(gamma=gamma, lmbda=lmbda)
+    _check_trailing("next_state_value_grad", next_state_value_grad, 2, tuple(next_state_value_grad.shape[-1:]))
+    d = next_state_value_grad.shape[-1]
+    lead = tuple(next_state_value_grad.shape[:-1])
+    if tuple(reward_grad.shape) != (*lead, d):
+        raise ValueError(f"reward_grad must have shape {(*lead, d)}, got {tuple(reward_grad.shape)}")
+    if tuple(model_jacobian.shape) != (*lead, d, d):
+        raise ValueError(f"model_jacobian must have shape {(*lead, d, d)}, got {tuple(model_jacobian.shape)}")
+    for name, t in (("done", done), ("terminated", terminated)):
+        if tuple(t.shape) != (*lead, 1):
+            raise ValueError(f"{name} must have shape {(*lead, 1)}, got {tuple(t.shape)}")
+    _check_finite(next_state_value_grad=next_state_value_grad, reward_grad=reward_grad, model_jacobian=model_jacobian)
+    # time to the front: [T, *B, d] and [T, *B, d, d]
+    jac_time_dim = time_dim - 1 if time_dim < 0 else time_dim
+    g = next_state_value_grad.movedim(time_dim, 0)
+    rho = reward_grad.movedim(time_dim, 0)
+    jac = model_jacobian.movedim(jac_time_dim, 0)
+    cut = done.movedim(time_dim, 0).bool()
+    live = (~terminated.movedim(time_dim, 0).bool()).to(g.dtype)
+    out = torch.empty_like(rho)
+    carry = g[-1]
+    for t in reversed(range(rho.shape[0])):
+        bootstrap = g[t] * live[t]  # g_{t+1}, zero after a true ending
+        carry = torch.where(cut[t], bootstrap, carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
+        row = gamma * ((1 - lmbda) * bootstrap + lmbda * carry)
+        carry = out[t] = rho[t] + torch.einsum("...i,...ij->...j", row, jac[t])
+    return out.movedim(0, time_dim)

@@ -1,0 +1,27 @@
+"""Every tensordict key EBNN reads or writes, declared once (DESIGN section 3).
+
+Modules take these as defaults and rename them with ``set_keys``, as in TorchRL.
+"""
+
+from __future__ import annotations
+
+EBNN = "ebnn"
+
+OBSERVATION = "observation"
+ACTION = "action"
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+ACTION_VALUE = "action_value"  # [*B, A], as QValueModule writes it
+ACTION_VALUE_GRAD = "action_value_grad"  # [*B, A, d]: ∂Q(s, a)/∂s, where a Q approximator gives it
+
+PREDICTED_OBSERVATION = (EBNN, "predicted_observation")  # [*B, T, d]  M_{a_t}(s_t)
+PREDICTED_REWARD = (EBNN, "predicted_reward")  # [*B, T, 1]  r̂_{a_t}(s_t)
+MODEL_JACOBIAN = (EBNN, "model_jacobian")  # [*B, T, d, d]  J_t[i, j] = ∂s'_i/∂s_j
+REWARD_GRADIENT = (EBNN, "reward_gradient")  # [*B, T, d]  ρ_t = ∂r̂/∂s
+ACCURACY = (EBNN, "accuracy")  # [*B, T, 1]  c_t (E2)
+SLOPE_WEIGHT = (EBNN, "slope_weight")  # [*B, T, 1]  C_t (E3)
+VALUE_TARGET = (EBNN, "value_target")  # [*B, T, 1]  Q̂_t (E4)
+SLOPE_TARGET = (EBNN, "slope_target")  # [*B, T, d]  ∇̂_t (E5)
+
+EXPLANATION = (PREDICTED_OBSERVATION, PREDICTED_REWARD, MODEL_JACOBIAN, REWARD_GRADIENT, ACCURACY)

@@ -1,0 +1,392 @@
+"""The domain theory: one small network per discrete action, ``M_a: s -> (s', r)``.
+
+Mitchell & Thrun (1993), section 3: "Each of the five actions was modeled by a separate neural
+network (12 hidden units)". The networks are trained beforehand on transitions of the world and
+are independent of the reward the controller later learns for; the explainer differentiates them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from ebnn_rl.functional import wrap_angle
+
+_FORMAT = "ebnn_rl.ActionModels"
+_FORMAT_VERSION = 1
+_STD_FLOOR = 1e-2  # a normaliser never divides by less (constant targets, tiny training sets)
+
+
+def action_index(action: torch.Tensor, num_actions: int, batch_shape: torch.Size) -> torch.Tensor:
+    """One-hot ``[*B, A]`` (TorchRL's convention) or index ``[*B]`` -> index ``[*B]``."""
+    batch_shape = torch.Size(batch_shape)
+    if action.shape == (*batch_shape, num_actions):
+        if not (action.sum(-1) == 1).all():
+            raise ValueError(f"action of shape {tuple(action.shape)} is not one-hot over {num_actions} actions")
+        return action.argmax(-1)
+    if action.shape != batch_shape:
+        raise ValueError(
+            f"action must be one-hot {(*batch_shape, num_actions)} or an index {tuple(batch_shape)}, "
+            f"got shape {tuple(action.shape)}"
+        )
+    if action.dtype.is_floating_point or ((action < 0) | (action >= num_actions)).any():
+        raise ValueError(f"action indices must be integers in [0, {num_actions}), got {action.unique().tolist()}")
+    return action.long()
+
+
+class ActionModels(nn.Module):
+    """``num_actions`` MLPs ``s -> (s', r)``, their weights stacked along a leading action dim.
+
+    Each network is ``tanh`` with one hidden layer (or several, ``hidden=(h1, h2, ...)``), smooth
+    in the state. Callers pass raw observations; normalisation lives in buffers set by
+    :meth:`fit`.
+
+    Bearings. Entries listed in ``angle_dims`` are angles in (−π, π]. They enter the network as
+    ``(cos θ, sin θ)``, so the input is continuous across the ±π cut, and the network predicts
+    the *increment* of every state entry; the predicted next angle is ``wrap(θ + Δθ)``. Both
+    steps are differentiable (``wrap`` has derivative 1 away from the cut, a null set), and the
+    regression targets ``wrap(θ' − θ)`` stay small and continuous where ``θ'`` itself jumps
+    from π to −π. Predicting increments (``s' = s + Δ(s)``) is also the usual parametrisation of
+    learned dynamics: the Jacobian is ``I + ∂Δ/∂s``.
+
+    Args:
+        obs_dim: state dimension ``d``.
+        num_actions: number of discrete actions ``A``.
+        hidden: hidden units per layer (int for one layer, as in the paper, or a sequence).
+        angle_dims: state entries that are angles.
+    """
+
+    def __init__(self, obs_dim: int, num_actions: int, hidden: int | Sequence[int] = 12, angle_dims=()):
+        super().__init__()
+        hidden = (hidden,) if isinstance(hidden, int) else tuple(int(h) for h in hidden)
+        angle_dims = tuple(sorted(int(i) for i in angle_dims))
+        if obs_dim <= 0 or num_actions <= 0 or not hidden or min(hidden) <= 0:
+            raise ValueError(
+                f"obs_dim, num_actions and hidden must be positive, got {obs_dim}, {num_actions}, {hidden}"
+            )
+        if any(not 0 <= i < obs_dim for i in angle_dims) or len(set(angle_dims)) != len(angle_dims):
+            raise ValueError(f"angle_dims must be distinct indices in [0, {obs_dim}), got {angle_dims}")
+        self.obs_dim, self.num_actions, self.hidden, self.angle_dims = obs_dim, num_actions, hidden, angle_dims
+        in_dim = obs_dim + len(angle_dims)
+        sizes = (in_dim, *hidden, obs_dim + 1)
+        self.weights = nn.ParameterList(
+            nn.Parameter(torch.empty(num_actions, i, o)) for i, o in itertools.pairwise(sizes)
+        )
+        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(num_actions, o)) for o in sizes[1:])
+        self.register_buffer("in_mean", torch.zeros(num_actions, in_dim))
+        self.register_buffer("in_std", torch.ones(num_actions, in_dim))
+        self.register_buffer("out_mean", torch.zeros(num_actions, obs_dim + 1))
+        self.register_buffer("out_std", torch.ones(num_actions, obs_dim + 1))
+        angle_mask = torch.zeros(obs_dim, dtype=torch.bool)
+        angle_mask[list(angle_dims)] = True
+        self.register_buffer("angle_mask", angle_mask, persistent=False)
+        self.metadata: dict = {}
+        self.reset_parameters()
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        for w in self.weights:  # Glorot-uniform per action
+            bound = math.sqrt(6.0 / (w.shape[1] + w.shape[2]))
+            with torch.no_grad():
+                w.uniform_(-bound, bound, generator=generator)
+        for b in self.biases:
+            nn.init.zeros_(b)
+
+    def encode(self, observation: torch.Tensor) -> torch.Tensor:
+        """``[*B, d]`` -> ``[*B, d + n_angles]``: angles replaced by their cosine, sines appended."""
+        if not self.angle_dims:
+            return observation
+        cos = torch.where(self.angle_mask, observation.cos(), observation)
+        return torch.cat([cos, observation[..., self.angle_dims].sin()], dim=-1)
+
+    def _layers(self):
+        """Every layer as one matrix over all actions, ``[in, A * out]``, its per-action form
+        ``[A, in, out]`` and bias ``[A, out]``; the input normaliser is folded into layer 1."""
+        w0 = self.weights[0] / self.in_std.unsqueeze(-1)
+        b0 = self.biases[0] - torch.einsum("ai,aio->ao", self.in_mean, w0)
+        return [
+            (w.permute(1, 0, 2).reshape(w.shape[1], -1), w, b)
+            for w, b in zip([w0, *self.weights[1:]], [b0, *self.biases[1:]])
+        ]
+
+    def _propagate(self, observation: torch.Tensor, index: torch.Tensor, tangents: bool = False):
+        """Forward pass of ``observation [N, d]`` through action ``index [N]``'s network, in
+        forward mode when ``tangents``: the ``d`` directional derivatives ``∂/∂s_j`` are carried
+        beside the values. A linear layer maps them without its bias; ``tanh`` multiplies them
+        by ``1 − h²``. Each layer is one matrix product over all actions followed by selecting
+        each sample's action block: no loop over samples or actions. The first layer's
+        tangents come from the encoding's sparse derivative (``∂x_j/∂s_j = 1`` for a distance,
+        ``∂cos θ/∂θ = −sin θ`` and ``∂sin θ/∂θ = cos θ`` for an angle) and each sample's own
+        first-layer weights. Returns normalised outputs ``[N, d + 1]`` and, with
+        ``tangents``, their derivatives ``[N, d, d + 1]`` (row ``j``: ``∂/∂s_j``), else ``None``.
+        """
+        n, d = observation.shape
+        layers = self._layers()
+        value, tangent = self.encode(observation), None
+        for i, (w_all, w, b) in enumerate(layers):
+            out_dim = b.shape[-1]
+            value = self._select_action(value @ w_all, index, 1, out_dim).squeeze(1) + b[index]
+            if tangent is not None:
+                tangent = self._select_action(tangent.reshape(n * d, -1) @ w_all, index, d, out_dim)
+            elif tangents:  # first layer
+                own = w[index]  # [N, in, H]
+                slope = torch.where(self.angle_mask, -observation.sin(), torch.ones_like(observation))
+                tangent = slope.unsqueeze(-1) * own[:, :d]
+                if self.angle_dims:
+                    dims = list(self.angle_dims)
+                    tangent[:, dims] += observation[:, dims].cos().unsqueeze(-1) * own[:, d:]
+            if i < len(layers) - 1:
+                value = torch.tanh(value)
+                if tangent is not None:
+                    tangent = tangent * (1 - value.square()).unsqueeze(1)
+        return value, tangent
+
+    def _select_action(self, z: torch.Tensor, index: torch.Tensor, rows: int, out_dim: int) -> torch.Tensor:
+        """``z [N * rows, A * out_dim]`` (all actions) -> ``[N, rows, out_dim]`` (each sample's own)."""
+        n = index.shape[0]
+        flat = z.view(n, rows * self.num_actions * out_dim)
+        return flat.gather(1, self._select(index, rows, out_dim)).view(n, rows, out_dim)
+
+    def _select(self, index: torch.Tensor, rows: int, out_dim: int) -> torch.Tensor:
+        """Flat positions of each sample's action block in ``[N, rows * A * out_dim]``."""
+        row = torch.arange(rows, device=index.device).view(1, rows, 1) * (self.num_actions * out_dim)
+        col = torch.arange(out_dim, device=index.device).view(1, 1, out_dim)
+        return (row + index.view(-1, 1, 1) * out_dim + col).view(-1, rows * out_dim)
+
+    def _check(self, observation: torch.Tensor) -> None:
+        if observation.shape[-1:] != (self.obs_dim,):
+            raise ValueError(f"observation must have last dim {self.obs_dim}, got shape {tuple(observation.shape)}")
+
+    def _flat(self, observation, action):
+        self._check(observation)
+        lead = observation.shape[:-1]
+        index = action_index(action, self.num_actions, lead).reshape(-1)
+        return observation.reshape(-1, self.obs_dim), index, lead
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(predicted_observation [*B, d], predicted_reward [*B, 1])`` for ``M_{action}(observation)``.
+
+        ``action`` is one-hot ``[*B, A]`` or an index ``[*B]``.
+        """
+        obs, index, lead = self._flat(observation, action)
+        out = self._propagate(obs, index)[0] * self.out_std[index] + self.out_mean[index]
+        nxt = self._next_state(obs, out[:, :-1])
+        return nxt.reshape(*lead, self.obs_dim), out[:, -1:].reshape(*lead, 1)
+
+    def _next_state(self, observation: torch.Tensor, increment: torch.Tensor) -> torch.Tensor:
+        nxt = observation + increment
+        return torch.where(self.angle_mask, wrap_angle(nxt), nxt) if self.angle_dims else nxt
+
+    def increments(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
+        """Regression targets ``s' − s``, angle entries wrapped to (−π, π]."""
+        delta = next_observation - observation
+        return torch.where(self.angle_mask, wrap_angle(delta), delta) if self.angle_dims else delta
+
+    @torch.no_grad()
+    def explain(self, observation: torch.Tensor, action: torch.Tensor):
+        """E1 for a batch: ``(ŝ', r̂, J, ρ)`` with ``J [*B, d, d] = ∂ŝ'/∂s``, ``ρ [*B, d] = ∂r̂/∂s``.
+
+        ``J[..., i, j] = ∂ŝ'_i/∂s_j``, in closed form: one forward-mode pass carrying the ``d``
+        input tangents beside the input (:meth:`_propagate`), so ``ŝ' = s + Δ(s)`` gives
+        ``J = I + ∂Δ/∂s`` (the wrap of angles has derivative 1). Tested against ``torch.func``.
+        No gradient flows into the models (explanations are constants for learning).
+        """
+        obs, index, lead = self._flat(observation.detach(), action)
+        value, tangent = self._propagate(obs, index, tangents=True)
+        std = self.out_std[index]
+        value = value * std + self.out_mean[index]
+        tangent = tangent * std.unsqueeze(1)  # [N, d, d + 1], row j: ∂(Δs, r̂)/∂s_j
+        d = self.obs_dim
+        jac = tangent[:, :, :d].transpose(1, 2) + torch.eye(d, dtype=obs.dtype, device=obs.device)
+        return (
+            self._next_state(obs, value[:, :d]).reshape(*lead, d),
+            value[:, d:].reshape(*lead, 1),
+            jac.reshape(*lead, d, d),
+            tangent[:, :, d].reshape(*lead, d),
+        )
+
+    # ----------------------------------------------------------------------------------- fitting
+
+    def set_normalisation(self, observation, action, next_observation, reward) -> None:
+        """Per-action mean and std of encoded inputs and of targets ``(Δs, r)``."""
+        index = action_index(action, self.num_actions, observation.shape[:-1])
+        x = self.encode(observation)
+        y = torch.cat([self.increments(observation, next_observation), reward], dim=-1)
+        for a in range(self.num_actions):
+            sel = index == a
+            if sel.sum() == 0:
+                raise ValueError(f"no transitions for action {a}: every action needs training data")
+            for data, mean, std in ((x[sel], self.in_mean, self.in_std), (y[sel], self.out_mean, self.out_std)):
+                mean[a] = data.mean(0)
+                std[a] = data.std(0, correction=0).clamp_min(_STD_FLOOR) if len(data) > 1 else 1.0
+
+    def loss(self, observation, action, next_observation, reward) -> torch.Tensor:
+        """Mean squared error of the normalised outputs (state increments and reward)."""
+        obs, index, _ = self._flat(observation, action)
+        target = torch.cat([self.increments(observation, next_observation), reward], dim=-1).reshape(len(obs), -1)
+        target = (target - self.out_mean[index]) / self.out_std[index]
+        out = self._propagate(obs, index)[0]
+        return (out - target).pow(2).mean()
+
+    def fit(
+        self,
+        transitions: TensorDictBase,
+        *,
+        steps: int = 3000,
+        batch_size: int = 256,
+        lr: float = 1e-2,
+        prior: float = 3.0,
+        seed: int = 0,
+        progress: bool = False,
+    ) -> ActionModels:
+        """Supervised regression on ``transitions`` (keys ``observation``, ``action``,
+        ``("next", "observation")``, ``("next", "reward")``), Adam with a cosine schedule for a
+        fixed budget of ``steps``; each step draws ``batch_size`` transitions per action
+        (all of them when an action has fewer). The loss is the normalised squared error plus
+        ``prior / n_a · ‖W_a‖²`` (a Gaussian prior on action ``a``'s weights, ``n_a`` its
+        examples). Seeded: same data and seed, same weights.
+        """
+        if steps <= 0 or batch_size <= 0 or lr <= 0:
+            raise ValueError(f"steps, batch_size and lr must be positive, got {steps}, {batch_size}, {lr}")
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
+        self.set_normalisation(obs, act, nxt, rew)
+        generator = torch.Generator().manual_seed(seed)
+        self.reset_parameters(generator)
+        index = action_index(act, self.num_actions, obs.shape[:-1])
+        groups = [torch.nonzero(index == a).squeeze(-1) for a in range(self.num_actions)]
+        # A Gaussian prior on the weights (MAP): the penalty per example shrinks as 1/n, so a
+        # theory trained on few examples stays near the mean prediction instead of overfitting.
+        penalty = prior / torch.tensor([max(len(g), 1) for g in groups], dtype=torch.float32)
+        opt = torch.optim.Adam(self.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+        bar = _progress(steps, progress)
+        for _ in range(steps):
+            batch = torch.cat(
+                [
+                    g if len(g) <= batch_size else g[torch.randint(len(g), (batch_size,), generator=generator)]
+                    for g in groups
+                ]
+            )
+            loss = self.loss(obs[batch], index[batch], nxt[batch], rew[batch]) + self._penalty(penalty)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            bar.update()
+        bar.close()
+        self.metadata["examples_per_action"] = min(len(g) for g in groups)
+        return self
+
+    def _penalty(self, per_action: torch.Tensor) -> torch.Tensor:
+        squares = sum(w.pow(2).sum((1, 2)) for w in self.weights)  # [A]
+        return (per_action * squares).sum() / self.num_actions
+
+    @torch.no_grad()
+    def evaluate(self, transitions: TensorDictBase) -> dict[str, float]:
+        """Held-out squared error: ``state`` (mean over entries of ``(ŝ' − s')²``, angle
+        differences wrapped) and ``reward`` (mean ``(r̂ − r)²``)."""
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
+        pred_obs, pred_rew = self(obs, act)
+        return {
+            "state": self.increments(nxt, pred_obs).pow(2).mean().item(),
+            "reward": (pred_rew - rew).pow(2).mean().item(),
+        }
+
+    # ------------------------------------------------------------------------------ save / load
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Weights and metadata to ``path``, atomically (a temporary file, then a rename)."""
+        payload = {
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "config": {
+                "obs_dim": self.obs_dim,
+                "num_actions": self.num_actions,
+                "hidden": list(self.hidden),
+                "angle_dims": list(self.angle_dims),
+            },
+            "metadata": self.metadata,
+            "state_dict": self.state_dict(),
+        }
+        path = os.fspath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pt")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(payload, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        *,
+        obs_dim: int | None = None,
+        num_actions: int | None = None,
+        task: dict | None = None,
+    ) -> ActionModels:
+        """Loads a file written by :meth:`save`.
+
+        ``obs_dim``, ``num_actions`` and ``task`` (the task arguments of the env it will be used
+        with) are checked against the file when given. Raises ``FileNotFoundError`` for a missing
+        file and ``ValueError`` for a corrupt, truncated, foreign or mismatching one.
+        """
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no domain theory file at {path}")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:  # pickle, zip and EOF errors alike: the file is unreadable
+            raise ValueError(f"{path} is not a readable ActionModels file (corrupt or truncated?): {err}") from None
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            raise ValueError(f"{path} is not an ActionModels file (no {_FORMAT!r} header)")
+        if payload.get("version") != _FORMAT_VERSION:
+            raise ValueError(f"{path} has format version {payload.get('version')}, this code reads {_FORMAT_VERSION}")
+        config = payload["config"]
+        expected = {"obs_dim": obs_dim, "num_actions": num_actions}
+        for key, want in expected.items():
+            if want is not None and config[key] != want:
+                raise ValueError(f"{path} was trained for {key}={config[key]}, but the env has {key}={want}")
+        metadata = payload.get("metadata", {})
+        if task is not None and metadata.get("task") is not None and dict(metadata["task"]) != dict(task):
+            raise ValueError(f"{path} was trained on task {metadata['task']}, but the env's task is {dict(task)}")
+        models = cls(config["obs_dim"], config["num_actions"], config["hidden"], config["angle_dims"])
+        try:
+            models.load_state_dict(payload["state_dict"])
+        except (RuntimeError, KeyError) as err:
+            raise ValueError(f"{path} has weights that do not fit its own config: {err}") from None
+        models.metadata = dict(metadata)
+        return models
+
+
+def _unpack(transitions: TensorDictBase, obs_dim: int):
+    keys = ("observation", "action", ("next", "observation"), ("next", "reward"))
+    missing = [k for k in keys if k not in transitions.keys(True)]
+    if missing:
+        raise KeyError(f"transitions lack the keys {missing}")
+    obs, act, nxt, rew = (transitions.get(k) for k in keys)
+    obs, nxt, rew = obs.float().reshape(-1, obs_dim), nxt.float().reshape(-1, obs_dim), rew.float().reshape(-1, 1)
+    act = act.reshape(len(obs), -1) if act.ndim > transitions.batch_dims else act.reshape(len(obs))
+    for name, value in (("observation", obs), (("next", "observation"), nxt), (("next", "reward"), rew)):
+        if not torch.isfinite(value).all():
+            raise ValueError(f"transitions[{name!r}] has NaN or inf entries")
+    return obs, act, nxt, rew
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, disable=not enabled, desc="fit", leave=False)

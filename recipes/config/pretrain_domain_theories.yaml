@@ -1,0 +1,14 @@
+# Train the nine domain theories and write recipes/results/fig3c.{csv,png}.
+#   python recipes/pretrain_domain_theories.py [theory.sizes=[5,80,1286]] [overwrite=true]
+defaults:
+  - task: navigation
+  - theory: default
+  - _self_
+overwrite: false     # retrain theories that already exist in theory.dir
+results_dir: recipes/results
+progress: true
+hydra:
+  run:
+    dir: outputs/pretrain/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,31 @@
+"""Train the nine domain theories (5 to 8192 examples per action) and plot Fig. 3c.
+
+python recipes/pretrain_domain_theories.py                 # all nine, reused if present
+python recipes/pretrain_domain_theories.py overwrite=true  # retrain
+"""
+
+from __future__ import annotations
+
+import time
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from recipes.domain_theory import train_theories, write_fig3c
+
+
+@hydra.main(config_path="config", config_name="pretrain_domain_theories", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    start = time.perf_counter()
+    task = OmegaConf.to_container(cfg.task)
+    rows = train_theories(cfg.theory, task, cfg.theory.sizes, overwrite=cfg.overwrite, progress=cfg.progress)
+    csv_path, png_path = write_fig3c(rows, cfg.results_dir)
+    print(f"{'examples/action':>16s} {'state error':>12s} {'reward error':>13s}")
+    for row in rows:
+        print(f"{row['examples_per_action']:16d} {row['state_error']:12.5f} {row['reward_error']:13.5f}")
+    print(f"theories in {rows[0]['path'].rsplit('/', 1)[0]}; wrote {csv_path} and {png_path}")
+    print(f"wall time {time.perf_counter() - start:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,278 @@
+"""The math (E2-E5): golden values, autograd equivalence, batching, properties, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from ebnn_rl import functional as F
+from ebnn_rl.models import ActionModels
+
+torch.set_default_dtype(torch.float32)
+
+# ---------------------------------------------------------------------------- golden values
+# A three-step episode, d = 2, with a linear model s' = J s + b (J constant) and r̂ = w·s,
+# so ρ_t = w; γ = λ = 0.5. The numbers below were worked out by hand from E4 and E5.
+GAMMA = LMBDA = 0.5
+J = torch.tensor([[1.0, 0.5], [0.0, 2.0]])
+RHO = torch.tensor([0.5, 0.0])
+G = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])  # g_{t+1} at s_1, s_2, s_3
+V = torch.tensor([[0.2], [0.4], [0.6]])  # V(s_{t+1})
+R = torch.tensor([[0.0], [0.0], [1.0]])
+DONE = torch.tensor([[False], [False], [True]])
+
+
+def golden_inputs():
+    return G, RHO.expand(3, 2), J.expand(3, 2, 2), DONE
+
+
+@pytest.mark.parametrize(
+    "terminal, slopes, values",
+    [
+        (True, [[0.90625, 0.484375], [0.625, 0.5625], [0.5, 0.0]], [0.1375, 0.35, 1.0]),
+        (False, [[0.9375, 0.84375], [0.75, 1.25], [1.0, 1.25]], [0.15625, 0.425, 1.3]),
+    ],
+)
+def test_golden_three_step_episode(terminal, slopes, values):
+    g, rho, jac, done = golden_inputs()
+    terminated = done if terminal else torch.zeros_like(done)
+    slope = F.td_lambda_slope_estimate(GAMMA, LMBDA, g, rho, jac, done, terminated)
+    torch.testing.assert_close(slope, torch.tensor(slopes))
+    value = F.td_lambda_value_estimate(GAMMA, LMBDA, V, R, done, terminated)
+    torch.testing.assert_close(value, torch.tensor(values).unsqueeze(-1))
+
+
+def test_terminal_step_is_the_reward_slope():
+    g, rho, jac, done = golden_inputs()
+    slope = F.td_lambda_slope_estimate(0.8, 0.7, g, rho * 3, jac, done, done)
+    torch.testing.assert_close(slope[-1], RHO * 3)
+
+
+# ---------------------------------------------------------------- equivalence with autograd
+
+
+def random_theory(d=3, seed=0) -> ActionModels:
+    """A random nonlinear (tanh) model with non-trivial normalisers, in float64."""
+    torch.manual_seed(seed)
+    models = ActionModels(d, 3, hidden=8).double()
+    with torch.no_grad():
+        models.in_mean.normal_(0, 0.3)
+        models.out_std.uniform_(0.2, 0.5)
+        models.out_mean.normal_(0, 0.1)
+        for b in models.biases:
+            b.normal_(0, 0.3)
+    return models
+
+
+def q_network(d=3, seed=1) -> torch.nn.Module:
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(torch.nn.Linear(d, 16), torch.nn.Tanh(), torch.nn.Linear(16, 3)).double()
+
+
+def model_trajectory(models, s0, actions):
+    """The trajectory the model generates from ``s0``, and its explanation (E1)."""
+    states, rewards = [s0], []
+    for a in actions:
+        nxt, rew = models(states[-1], torch.tensor(a))
+        states.append(nxt)
+        rewards.append(rew)
+    obs = torch.stack(states[:-1])
+    _, _, jac, rho = models.explain(obs, torch.tensor(actions))
+    return torch.stack(states), jac, rho
+
+
+def composite_target(models, q, s0, actions, best, gamma, lmbda, terminal):
+    """Q̂_0 as a differentiable function of ``s0``: Eq. 1 unrolled through the model, with the
+    greedy actions ``best[t]`` (at s_{t+1}) held fixed, as the estimator holds them."""
+    states, rewards = [s0], []
+    for a in actions:
+        nxt, rew = models(states[-1], torch.tensor(a))
+        states.append(nxt)
+        rewards.append(rew.squeeze(-1))
+    T = len(actions)
+    q_next = [q(states[t + 1])[best[t]] for t in range(T)]
+    target = rewards[-1] if terminal else rewards[-1] + gamma * q_next[-1]
+    for t in reversed(range(T - 1)):
+        target = rewards[t] + gamma * ((1 - lmbda) * q_next[t] + lmbda * target)
+    return target
+
+
+def next_value_grads(q, states):
+    s = states[1:].detach().requires_grad_(True)
+    value, best = q(s).max(-1)
+    (grad,) = torch.autograd.grad(value.sum(), s)
+    return value.detach(), best, grad
+
+
+@pytest.mark.parametrize("terminal", [True, False])
+def test_lambda_one_equals_autograd_through_the_unrolled_model(terminal):
+    # The test of record (DESIGN E5): with λ = 1 and a terminal end, ∇̂_0 is the derivative of
+    # Σ_t γ^t r̂_t through M_{a_{T-1}} ∘ … ∘ M_{a_0}.
+    models, gamma, actions = random_theory(), 0.8, [0, 2, 1, 1, 0, 2]
+    s0 = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
+    states, jac, rho = model_trajectory(models, s0, actions)
+    T = len(actions)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    g = torch.randn(T, 3, dtype=torch.float64)  # irrelevant with λ = 1 except at a cut
+    terminated = done if terminal else torch.zeros_like(done)
+    slope = F.td_lambda_slope_estimate(gamma, 1.0, g, rho, jac, done, terminated)
+
+    def discounted_return(s):
+        total, state = 0.0, s
+        for t, a in enumerate(actions):
+            state, rew = models(state, torch.tensor(a))
+            total = total + gamma**t * rew.squeeze(-1)
+        return total
+
+    expected = torch.func.grad(discounted_return)(s0)
+    if terminal:
+        torch.testing.assert_close(slope[0], expected)
+    else:  # cut: the derivative also carries γ^T g_T through the chain
+
+        def with_bootstrap(s):
+            state, total = s, 0.0
+            for t, a in enumerate(actions):
+                state, rew = models(state, torch.tensor(a))
+                total = total + gamma**t * rew.squeeze(-1)
+            return total + gamma**T * (g[-1] * state).sum()
+
+        torch.testing.assert_close(slope[0], torch.func.grad(with_bootstrap)(s0))
+
+
+@pytest.mark.parametrize("lmbda", [0.0, 0.3, 0.7, 1.0])
+@pytest.mark.parametrize("terminal", [True, False])
+def test_general_lambda_equals_autograd_through_the_recursive_target(lmbda, terminal):
+    models, q, gamma, actions = random_theory(seed=2), q_network(), 0.8, [1, 0, 2, 2, 1]
+    s0 = torch.tensor([-0.4, 0.1, 0.7], dtype=torch.float64)
+    states, jac, rho = model_trajectory(models, s0, actions)
+    _, best, g = next_value_grads(q, states)
+    T = len(actions)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    terminated = done if terminal else torch.zeros_like(done)
+    slope = F.td_lambda_slope_estimate(gamma, lmbda, g, rho, jac, done, terminated)
+    for t in range(T):  # every step's target is the derivative of its own composite
+        expected = torch.func.grad(
+            lambda s, t=t: composite_target(models, q, s, actions[t:], best[t:], gamma, lmbda, terminal)
+        )(states[t].detach())
+        torch.testing.assert_close(slope[t], expected)
+
+
+def test_lambda_zero_is_the_one_step_target():
+    g, rho, jac, done = golden_inputs()
+    slope = F.td_lambda_slope_estimate(0.8, 0.0, g, rho, jac, done, done)
+    live = (~done).float()
+    expected = rho + 0.8 * live * torch.einsum("ti,tij->tj", g, jac)
+    torch.testing.assert_close(slope, expected)
+
+
+# ------------------------------------------------------------------------------- batching
+
+
+def random_episode(T, d=3, terminal=True, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    return {
+        "g": torch.randn(T, d, generator=gen),
+        "rho": torch.randn(T, d, generator=gen),
+        "jac": torch.randn(T, d, d, generator=gen) * 0.5,
+        "done": done,
+        "terminated": done if terminal else torch.zeros_like(done),
+        "accuracy": torch.rand(T, 1, generator=gen),
+    }
+
+
+def slope(ep, **kw):
+    return F.td_lambda_slope_estimate(0.8, 0.7, ep["g"], ep["rho"], ep["jac"], ep["done"], ep["terminated"], **kw)
+
+
+def test_episodes_back_to_back_equal_each_alone():
+    episodes = [random_episode(3, seed=0), random_episode(5, terminal=False, seed=1), random_episode(2, seed=2)]
+    cat = {k: torch.cat([ep[k] for ep in episodes]) for k in episodes[0]}
+    torch.testing.assert_close(slope(cat), torch.cat([slope(ep) for ep in episodes]))
+    acc = F.n_step_accuracy(cat["accuracy"], cat["done"])
+    torch.testing.assert_close(acc, torch.cat([F.n_step_accuracy(ep["accuracy"], ep["done"]) for ep in episodes]))
+
+
+def test_batched_and_time_dim():
+    episodes = [random_episode(4, seed=s, terminal=s % 2 == 0) for s in range(3)]
+    batch = {k: torch.stack([ep[k] for ep in episodes]) for k in episodes[0]}  # [B=3, T=4, ...]
+    expected = torch.stack([slope(ep) for ep in episodes])
+    torch.testing.assert_close(slope(batch), expected)
+    # time first: [T, B, ...] with time_dim=0
+    time_first = {k: v.transpose(0, 1) for k, v in batch.items()}
+    torch.testing.assert_close(slope(time_first, time_dim=0).transpose(0, 1), expected)
+
+
+# ------------------------------------------------------------------------------ E2 and E3
+
+
+def test_one_step_accuracy():
+    pred, obs = torch.tensor([[1.0, 0.0], [1.0, 3.1]]), torch.tensor([[1.0, 0.0], [1.3, -3.1]])
+    rew_pred, rew = torch.tensor([[0.0], [0.5]]), torch.tensor([[0.0], [0.0]])
+    acc = F.one_step_accuracy((pred, rew_pred), (obs, rew), 2.0, angle_dims=(1,))
+    # second row: state error ‖(−0.3, wrap(6.2))‖ = ‖(−0.3, 6.2 − 2π)‖, reward error 0.5
+    err = math.hypot(0.3, 2 * math.pi - 6.2) + 0.5
+    torch.testing.assert_close(acc, torch.tensor([[1.0], [1 - err / 2]]))
+    # a poor reward alone lowers the accuracy of a perfect state prediction
+    acc = F.one_step_accuracy((obs, torch.tensor([[1.0], [0.0]])), (obs, rew), 2.0, reward_scale=0.5)
+    torch.testing.assert_close(acc, torch.tensor([[0.0], [1.0]]))
+    # clamped at 0, and scaled per state entry
+    far = F.one_step_accuracy((obs + 10, rew), (obs, rew), 1.0)
+    assert (far == 0).all()
+    scaled = F.one_step_accuracy(
+        (obs + torch.tensor([0.0, 1.0]), rew), (obs, rew), 4.0, state_scale=torch.tensor([1.0, 2.0])
+    )
+    torch.testing.assert_close(scaled, torch.full((2, 1), 1 - 0.5 / 4))
+
+
+def test_n_step_accuracy_properties():
+    ep = random_episode(6)
+    C = F.n_step_accuracy(ep["accuracy"], ep["done"])
+    assert (C >= 0).all() and (C <= 1).all()
+    assert (C[:-1] <= C[1:] + 1e-7).all()  # non-increasing toward the start
+    torch.testing.assert_close(C[0, 0], ep["accuracy"].prod())
+    torch.testing.assert_close(C[-1], ep["accuracy"][-1])
+    perfect = F.n_step_accuracy(torch.ones(6, 1), ep["done"])
+    assert (perfect == 1).all()
+    zero_mid = ep["accuracy"].clone()
+    zero_mid[3] = 0
+    C = F.n_step_accuracy(zero_mid, ep["done"])
+    assert (C[:4] == 0).all() and (C[4:] > 0).all()
+
+
+# ------------------------------------------------------------------------------ bad input
+
+
+def test_bad_input_errors():
+    g, rho, jac, done = golden_inputs()
+    with pytest.raises(ValueError, match="gamma"):
+        F.td_lambda_slope_estimate(1.5, 0.5, g, rho, jac, done, done)
+    with pytest.raises(ValueError, match="lmbda"):
+        F.td_lambda_slope_estimate(0.5, -0.1, g, rho, jac, done, done)
+    with pytest.raises(ValueError, match="model_jacobian"):
+        F.td_lambda_slope_estimate(0.5, 0.5, g, rho, jac[..., :1], done, done)
+    with pytest.raises(ValueError, match="reward_grad"):
+        F.td_lambda_slope_estimate(0.5, 0.5, g, rho[:2], jac, done, done)
+    with pytest.raises(ValueError, match="done"):
+        F.td_lambda_slope_estimate(0.5, 0.5, g, rho, jac, done[:2], done)
+    bad = g.clone()
+    bad[1, 0] = float("nan")
+    with pytest.raises(ValueError, match="next_state_value_grad has NaN"):
+        F.td_lambda_slope_estimate(0.5, 0.5, bad, rho, jac, done, done)
+    with pytest.raises(ValueError, match="lmbda"):
+        F.td_lambda_value_estimate(0.5, 2.0, V, R, DONE, DONE)
+    with pytest.raises(ValueError, match="reward"):
+        F.td_lambda_value_estimate(0.5, 0.5, V, R[:2], DONE, DONE)
+    with pytest.raises(ValueError, match="max_error"):
+        F.one_step_accuracy((g, V), (g, V), 0.0)
+    with pytest.raises(ValueError, match="accuracy must lie"):
+        F.n_step_accuracy(torch.full((3, 1), 1.5), DONE)
+    with pytest.raises(ValueError, match="same shape"):
+        F.n_step_accuracy(torch.ones(3, 1), DONE[:2])
+    with pytest.raises(ValueError, match="observation has NaN"):
+        F.prediction_error(g, torch.full_like(g, float("inf")), V, V)
