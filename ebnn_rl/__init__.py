@@ -1,3 +1,15 @@
 """ebnn_rl: explanation-based neural network learning (Mitchell & Thrun 1993) for TorchRL."""
 
-__all__: list[str] = []
+from ebnn_rl import functional, keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.models import ActionModels
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+
+__all__ = [
+    "AccuracyWeighting",
+    "ActionModels",
+    "ModelJacobianExplainer",
+    "TDLambdaSlopeEstimator",
+    "functional",
+    "keys",
+]

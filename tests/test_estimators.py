@@ -113,7 +113,7 @@ def test_target_params_are_used():
     params = TensorDict.from_module(other)
     est = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=actor)
     with_target = est(trajectories(), target_params=params)[keys.SLOPE_TARGET]
-    values, slopes = reference(trajectories(), q_net(1))
+    _, slopes = reference(trajectories(), q_net(1))
     torch.testing.assert_close(with_target, slopes)
 
 
@@ -141,3 +141,15 @@ def test_bad_input():
     wrong[keys.MODEL_JACOBIAN] = torch.zeros(3, 6, 4, 3)
     with pytest.raises(ValueError, match="model_jacobian must have shape"):
         est(wrong)
+
+
+def test_cat_layout_equals_each_episode_alone():
+    # a flat batch of episodes back to back (TorchRL's "cat" trajectories) gives each episode's targets
+    td = trajectories(B=3, T=4)
+    flat = td.reshape(-1)
+    est = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())
+    out = est(flat.clone())
+    for b in range(3):
+        alone = est(td[b].clone())
+        torch.testing.assert_close(out[keys.SLOPE_TARGET][4 * b : 4 * b + 4], alone[keys.SLOPE_TARGET])
+        torch.testing.assert_close(out[keys.VALUE_TARGET][4 * b : 4 * b + 4], alone[keys.VALUE_TARGET])

@@ -112,7 +112,7 @@ def test_lambda_one_equals_autograd_through_the_unrolled_model(terminal):
     # Σ_t γ^t r̂_t through M_{a_{T-1}} ∘ … ∘ M_{a_0}.
     models, gamma, actions = random_theory(), 0.8, [0, 2, 1, 1, 0, 2]
     s0 = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
-    states, jac, rho = model_trajectory(models, s0, actions)
+    _, jac, rho = model_trajectory(models, s0, actions)
     T = len(actions)
     done = torch.zeros(T, 1, dtype=torch.bool)
     done[-1] = True

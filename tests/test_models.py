@@ -138,7 +138,7 @@ def test_load_refuses_mismatches(tmp_path, trained):
     trained.metadata["task"] = task_config()
     path = tmp_path / "theory.pt"
     trained.save(path)
-    with pytest.raises(ValueError, match="obs_dim=4.*obs_dim=6"):
+    with pytest.raises(ValueError, match=r"obs_dim=4.*obs_dim=6"):
         ActionModels.load(path, obs_dim=6)
     with pytest.raises(ValueError, match="num_actions"):
         ActionModels.load(path, num_actions=3)
@@ -193,6 +193,31 @@ def test_explain_matches_autograd(trained, data):
         full = full.reshape(5, 4)
         torch.testing.assert_close(jac[i], full[:4])
         torch.testing.assert_close(rho[i], full[4])
+
+
+@pytest.mark.parametrize("hidden, angles", [(12, ANGLES), ((8, 6), ANGLES), (12, ())])
+def test_closed_form_jacobian_matches_torch_func(hidden, angles):
+    torch.manual_seed(0)
+    models = ActionModels(4, 5, hidden, angle_dims=angles).double()
+    with torch.no_grad():
+        models.in_mean.normal_()
+        models.out_std.uniform_(0.5, 2)
+        for b in models.biases:
+            b.normal_()
+    obs = torch.randn(300, 4, dtype=torch.float64) * 2
+    action = torch.randint(5, (300,))
+    _, _, jac, rho = models.explain(obs, action)
+
+    for a in range(5):  # per action, so the action is a constant under vmap
+        sel, a_batch = action == a, torch.tensor([a])
+
+        def single(s, a_batch=a_batch):
+            nxt, rew = models(s.unsqueeze(0), a_batch)
+            return torch.cat([nxt, rew], -1).squeeze(0)
+
+        reference = torch.func.vmap(torch.func.jacrev(single))(obs[sel])  # [n_a, d + 1, d]
+        torch.testing.assert_close(jac[sel], reference[:, :4])
+        torch.testing.assert_close(rho[sel], reference[:, 4])
 
 
 def test_reward_head_of_a_good_theory():
