@@ -1,0 +1,181 @@
+"""LocalQuadraticQ (E7): exact recovery, the Fig. 2 effect, the inductive fallback, edge cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from ebnn_rl import functional as F
+from ebnn_rl import keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.instance_q import LocalQuadraticQ
+
+
+def random_quadratic(d=4, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    A = torch.randn(d, d, generator=gen)
+    H, b, c = A + A.T, torch.randn(d, generator=gen), 0.3
+
+    def f(x):
+        return c + x @ b + 0.5 * ((x @ H) * x).sum(-1)
+
+    def grad(x):
+        return b + x @ H
+
+    return f, grad
+
+
+def memory_of(points, f, grad, weight=1.0, **kwargs):
+    q = LocalQuadraticQ(points.shape[-1], 1, **kwargs)
+    n = len(points)
+    q.add(points, torch.zeros(n, dtype=torch.long), f(points)[:, None], grad(points), torch.full((n, 1), weight))
+    return q
+
+
+def test_recovers_a_quadratic_on_the_affine_span_with_three_neighbours():
+    f, grad = random_quadratic()
+    points = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
+    q = memory_of(points, f, grad, neighbours=3, inductive_neighbours=3, ridge=1e-9, linear_ridge=1e-12)
+    mix = torch.rand(20, 3, generator=torch.Generator().manual_seed(2))
+    queries = (mix / mix.sum(-1, keepdim=True)) @ points  # convex combinations of the three points
+    value, gradient = q.evaluate(queries)
+    torch.testing.assert_close(value[:, 0], f(queries), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(gradient[:, 0], grad(queries), atol=1e-3, rtol=1e-4)
+    # off the span three points cannot fix the curvature (DESIGN E7): the fit is not exact
+    off = torch.randn(20, 4, generator=torch.Generator().manual_seed(3))
+    assert (q.evaluate(off)[0][:, 0] - f(off)).abs().max() > 0.1
+
+
+def test_recovers_a_quadratic_anywhere_with_five_neighbours():
+    f, grad = random_quadratic(seed=4)
+    points = torch.randn(5, 4, generator=torch.Generator().manual_seed(5))
+    q = memory_of(points, f, grad, neighbours=5, inductive_neighbours=5, ridge=1e-9, linear_ridge=1e-12)
+    queries = torch.randn(30, 4, generator=torch.Generator().manual_seed(6)) * 0.5
+    value, gradient = q.evaluate(queries)
+    torch.testing.assert_close(value[:, 0], f(queries), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(gradient[:, 0], grad(queries), atol=1e-3, rtol=1e-4)
+
+
+def test_fig2_slopes_beat_values_alone_between_three_points():
+    # The paper's Fig. 2 in miniature: a smooth 2-D target known at three points; between them,
+    # a fit to values and exact slopes is far closer than a fit to the values alone.
+    def f(x):
+        return torch.sin(2 * x[..., 0]) * torch.cos(x[..., 1])
+
+    def grad(x):
+        return torch.stack(
+            [2 * torch.cos(2 * x[..., 0]) * torch.cos(x[..., 1]), -torch.sin(2 * x[..., 0]) * torch.sin(x[..., 1])], -1
+        )
+
+    points = torch.tensor([[0.0, 0.0], [1.0, 0.2], [0.3, 1.0]])
+    t = torch.linspace(0.05, 0.95, 19)
+    between = torch.cat([points[i] + t[:, None] * (points[j] - points[i]) for i, j in ((0, 1), (1, 2), (2, 0))])
+    errors = {}
+    for name, weight in (("values", 0.0), ("values+slopes", 1.0)):
+        q = memory_of(points, f, grad, weight=weight, neighbours=3, inductive_neighbours=3, ridge=1e-3)
+        errors[name] = (q.evaluate(between)[0][:, 0] - f(between)).square().mean().item()
+    assert errors["values+slopes"] * 10 < errors["values"], errors
+
+
+def test_inductive_fallback_uses_more_neighbours():
+    # values only: the 9 nearest recover a linear target, which the 3 nearest cannot
+    def f(x):
+        return x @ torch.tensor([1.0, -2.0, 0.5, 3.0])
+
+    def grad(x):
+        return torch.tensor([1.0, -2.0, 0.5, 3.0]).expand_as(x)
+
+    points = torch.randn(40, 4, generator=torch.Generator().manual_seed(7))
+    queries = torch.randn(10, 4, generator=torch.Generator().manual_seed(8)) * 0.5
+    wide = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=9, ridge=1.0)
+    narrow = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=3, ridge=1.0)
+    wide_err = (wide.evaluate(queries)[1][:, 0] - grad(queries)).abs().max()
+    narrow_err = (narrow.evaluate(queries)[1][:, 0] - grad(queries)).abs().max()
+    assert wide_err < 0.05 < narrow_err
+
+
+def test_angles_are_neighbours_across_the_cut():
+    q = LocalQuadraticQ(2, 1, angle_dims=(1,), neighbours=1, inductive_neighbours=1)
+    obs = torch.tensor([[0.5, math.pi - 0.01], [0.5, 0.0]])
+    q.add(obs, torch.zeros(2, dtype=torch.long), torch.tensor([[1.0], [-1.0]]), torch.zeros(2, 2), torch.ones(2, 1))
+    value, _ = q.evaluate(torch.tensor([[0.5, -math.pi + 0.01]]))
+    assert value.item() == pytest.approx(1.0, abs=1e-3)
+
+
+def test_edge_cases_are_defined():
+    q = LocalQuadraticQ(4, 5)
+    value, grad = q.evaluate(torch.randn(7, 4))
+    assert (value == 0).all() and (grad == 0).all()  # empty memory
+    one = torch.ones(1, 4)
+    q.add(one.expand(2, 4), torch.tensor([1, 1]), torch.ones(2, 1), torch.zeros(2, 4), torch.ones(2, 1))  # duplicates
+    value, grad = q.evaluate(torch.randn(7, 4))
+    assert torch.isfinite(value).all() and torch.isfinite(grad).all()
+    assert value[:, 1].sub(1).abs().max() < 0.2 and (value[:, [0, 2, 3, 4]] == 0).all()
+    assert value.shape == (7, 5) and grad.shape == (7, 5, 4)
+    assert q.evaluate(torch.randn(2, 3, 4))[1].shape == (2, 3, 5, 4)
+
+
+def test_set_targets_and_state_dict_round_trip():
+    f, grad = random_quadratic()
+    points = torch.randn(30, 4)
+    actions = torch.nn.functional.one_hot(torch.arange(30) % 5, 5)
+    q = LocalQuadraticQ(4, 5)
+    q.add(points, actions, f(points)[:, None], grad(points), torch.ones(30, 1))
+    queries = torch.randn(6, 4)
+    before = q.evaluate(queries)
+    q.set_targets(-f(points)[:, None], -grad(points), torch.ones(30, 1))
+    flipped = q.evaluate(queries)
+    torch.testing.assert_close(flipped[0], -before[0], atol=1e-4, rtol=1e-4)
+    other = LocalQuadraticQ(4, 5)
+    other.load_state_dict(q.state_dict())
+    torch.testing.assert_close(other.evaluate(queries)[0], flipped[0])
+    assert other.counts().tolist() == [6] * 5
+
+
+def test_as_value_network_of_the_estimator_uses_its_own_gradients():
+    f, grad = random_quadratic()
+    q = LocalQuadraticQ(4, 5)
+    points = torch.randn(50, 4)
+    q.add(points, torch.arange(50) % 5, f(points)[:, None], grad(points), torch.ones(50, 1))
+    T = 5
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    td = TensorDict(
+        {
+            "observation": torch.randn(T, 4),
+            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
+            keys.REWARD_GRADIENT: torch.randn(T, 4),
+            "next": {"observation": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+        },
+        batch_size=[T],
+    )
+    TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q.as_value_network())(td)
+    value, gradient = q.evaluate(td["next", "observation"])
+    best = value.argmax(-1)
+    g = gradient[torch.arange(T), best]
+    expected = F.td_lambda_slope_estimate(0.8, 0.7, g, td[keys.REWARD_GRADIENT], td[keys.MODEL_JACOBIAN], done, done)
+    torch.testing.assert_close(td[keys.SLOPE_TARGET], expected)
+    policy = q.greedy_policy()
+    out = policy(TensorDict(observation=td["next", "observation"], batch_size=[T]))
+    assert (out["action"].argmax(-1) == best).all()
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="neighbours"):
+        LocalQuadraticQ(4, 5, neighbours=4, inductive_neighbours=3)
+    with pytest.raises(ValueError, match="ridge"):
+        LocalQuadraticQ(4, 5, ridge=0.0)
+    with pytest.raises(ValueError, match="feature_scale"):
+        LocalQuadraticQ(4, 5, feature_scale=torch.tensor([1.0, -1.0, 1.0, 1.0]))
+    q = LocalQuadraticQ(4, 5)
+    with pytest.raises(ValueError, match="slope_target"):
+        q.add(
+            torch.zeros(3, 4), torch.zeros(3, dtype=torch.long), torch.zeros(3, 1), torch.zeros(3, 3), torch.ones(3, 1)
+        )
+    with pytest.raises(ValueError, match="observation has NaN"):
+        q.evaluate(torch.full((2, 4), float("nan")))
+    with pytest.raises(ValueError, match="value_target"):
+        q.set_targets(torch.zeros(5, 1), torch.zeros(5, 4), torch.zeros(5, 1))

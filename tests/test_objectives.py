@@ -1,0 +1,211 @@
+"""EBNNLoss: E6 against hand-made targets, finite differences, masks, keys, target nets, training."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.modules import QValueActor
+from torchrl.objectives import SoftUpdate
+from torchrl.objectives.value.advantages import ValueEstimatorBase
+
+from ebnn_rl import keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.models import ActionModels
+from ebnn_rl.objectives import EBNNLoss
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+from envs.torchrl_env import make_env
+from envs.transitions import collect_transitions
+
+
+class GivenTargets(ValueEstimatorBase):
+    """An estimator that leaves the targets already in the data (to test E6 on known targets)."""
+
+    def __init__(self):
+        super().__init__(value_network=None)
+
+    def forward(self, tensordict, **kwargs):
+        return tensordict
+
+    def value_estimate(self, tensordict, **kwargs):
+        return tensordict.get(keys.VALUE_TARGET)
+
+
+def linear_q(weights: torch.Tensor) -> torch.nn.Module:
+    """Q(s, a) = W[a]·s, so ∂Q(s, a)/∂s = W[a]."""
+    net = torch.nn.Linear(weights.shape[1], weights.shape[0], bias=False)
+    with torch.no_grad():
+        net.weight.copy_(weights)
+    return net
+
+
+def batch(n=8, d=4, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(n, d, generator=gen),
+            "action": torch.nn.functional.one_hot(torch.randint(5, (n,), generator=gen), 5),
+            keys.VALUE_TARGET: torch.randn(n, 1, generator=gen),
+            keys.SLOPE_TARGET: torch.randn(n, d, generator=gen),
+            keys.SLOPE_WEIGHT: torch.rand(n, 1, generator=gen),
+        },
+        batch_size=[n],
+    )
+
+
+def given_loss(net, **kw) -> EBNNLoss:
+    loss = EBNNLoss(net, **kw)
+    loss.make_value_estimator(GivenTargets())
+    return loss
+
+
+def test_slope_loss_zero_when_gradient_equals_target():
+    W = torch.randn(5, 4)
+    td = batch()
+    td[keys.SLOPE_TARGET] = W[td["action"].argmax(-1)]
+    out = given_loss(linear_q(W), slope_coef=2.0)(td)
+    assert out["loss_slope"].item() == pytest.approx(0.0, abs=1e-10)
+    td[keys.SLOPE_TARGET] = td[keys.SLOPE_TARGET] + 0.5
+    out = given_loss(linear_q(W), slope_coef=2.0)(td)
+    # every step's error is ‖0.5·1‖² = 1, weighted by C_t, times β = 2
+    assert out["loss_slope"].item() == pytest.approx(2.0 * td[keys.SLOPE_WEIGHT].mean().item(), rel=1e-5)
+    assert out["slope_error"].item() == pytest.approx(1.0, rel=1e-5)
+
+
+def test_value_loss_and_weighting_none_is_the_plain_value_loss():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
+    td = batch()
+    chosen = (net(td["observation"]) * td["action"]).sum(-1, keepdim=True)
+    plain = (chosen - td[keys.VALUE_TARGET]).square().mean()
+    out = given_loss(net, weighting="none")(td)
+    torch.testing.assert_close(out["loss_value"], plain)
+    assert out["loss_slope"].item() == 0.0
+    uniform = given_loss(net, weighting="uniform")(td)
+    lob = given_loss(net, weighting="lob")(td)
+    torch.testing.assert_close(uniform["loss_value"], plain)
+    assert uniform["slope_weight"].item() == 1.0
+    assert lob["loss_slope"] < uniform["loss_slope"]  # weights C_t < 1 shrink it
+
+
+def test_slope_loss_gradient_matches_finite_differences():
+    torch.manual_seed(1)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 6), torch.nn.Tanh(), torch.nn.Linear(6, 5)).double()
+    td = batch().apply(lambda x: x.double() if x.is_floating_point() else x)
+    loss = given_loss(net, delay_value=False)
+    param = loss.value_network_params["module", "0", "weight"]
+    (grad,) = torch.autograd.grad(loss(td)["loss_slope"], param)
+    eps, numeric = 1e-6, torch.zeros_like(param)
+    for i in range(param.shape[0]):
+        for j in range(param.shape[1]):
+            with torch.no_grad():
+                param[i, j] += eps
+                up = loss(td.clone())["loss_slope"].item()
+                param[i, j] -= 2 * eps
+                down = loss(td.clone())["loss_slope"].item()
+                param[i, j] += eps
+            numeric[i, j] = (up - down) / (2 * eps)
+    torch.testing.assert_close(grad, numeric, rtol=1e-5, atol=1e-7)
+
+
+def test_masked_steps_are_ignored():
+    W = torch.randn(5, 4)
+    td = batch()
+    td["collector", "mask"] = torch.tensor([True] * 5 + [False] * 3)
+    garbage = td.clone()
+    garbage[keys.SLOPE_TARGET][5:] = 1e6
+    garbage[keys.VALUE_TARGET][5:] = -1e6
+    a, b = given_loss(linear_q(W))(td), given_loss(linear_q(W))(garbage)
+    for name in ("loss_value", "loss_slope"):
+        torch.testing.assert_close(a[name], b[name])
+    plain = given_loss(linear_q(W))(td[:5].exclude("collector"))
+    torch.testing.assert_close(a["loss_value"], plain["loss_value"])
+
+
+def test_set_keys_end_to_end():
+    W = torch.randn(5, 4)
+    td = batch()
+    td.rename_key_(keys.SLOPE_WEIGHT, ("mine", "C"))
+    td.rename_key_("observation", "obs")
+    td.rename_key_(keys.SLOPE_TARGET, ("mine", "slope"))
+    loss = EBNNLoss(QValueActor(linear_q(W), in_keys=["obs"], action_space="one_hot"), slope_coef=1.0)
+    loss.set_keys(slope_weight=("mine", "C"), observation="obs", slope_target=("mine", "slope"))
+    loss.make_value_estimator(GivenTargets())
+    reference = given_loss(linear_q(W))(batch())
+    torch.testing.assert_close(loss(td)["loss_slope"], reference["loss_slope"])
+    assert ("mine", "C") in loss.in_keys
+
+
+def test_default_estimator_and_make_value_estimator():
+    loss = EBNNLoss(torch.nn.Linear(4, 5))
+    est = loss.value_estimator
+    assert isinstance(est, TDLambdaSlopeEstimator)
+    assert est.gamma.item() == pytest.approx(0.8) and est.lmbda.item() == pytest.approx(0.7)
+    loss.make_value_estimator(gamma=0.5, lmbda=0.1)
+    assert loss.value_estimator.gamma.item() == pytest.approx(0.5)
+    with pytest.raises(TypeError):
+        EBNNLoss(torch.nn.Linear(4, 5), gamma=0.9)
+
+
+def test_slope_coef_is_a_schedulable_buffer():
+    loss = EBNNLoss(torch.nn.Linear(4, 5), slope_coef=1.0)
+    loss.slope_coef = 0.25
+    assert isinstance(loss.slope_coef, torch.Tensor) and loss.slope_coef.item() == 0.25
+    assert "slope_coef" in dict(loss.named_buffers())
+
+
+def test_target_update_changes_only_target_params():
+    loss = EBNNLoss(torch.nn.Linear(4, 5), delay_value=True)
+    updater = SoftUpdate(loss, tau=0.5)
+    online = loss.value_network_params.clone()
+    with torch.no_grad():
+        for p in loss.value_network_params.values(True, True):
+            p.add_(1.0)
+    before = loss.target_value_network_params.clone()
+    after_online = loss.value_network_params.clone()
+    updater.step()
+    for key in online.keys(True, True):
+        torch.testing.assert_close(loss.value_network_params[key], after_online[key])
+        assert not torch.allclose(loss.target_value_network_params[key], before[key])
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="weighting"):
+        EBNNLoss(torch.nn.Linear(4, 5), weighting="lob*")
+    with pytest.raises(ValueError, match="slope_coef"):
+        EBNNLoss(torch.nn.Linear(4, 5), slope_coef=-1.0)
+    loss = given_loss(torch.nn.Linear(4, 5))
+    with pytest.raises(KeyError, match="slope_weight"):
+        loss(batch().exclude(keys.SLOPE_WEIGHT))
+    with pytest.raises(KeyError, match="'action'"):
+        loss(batch().exclude("action"))
+    bad = batch()
+    bad["action"] = torch.zeros(8, 3)
+    with pytest.raises(ValueError, match="one-hot"):
+        loss(bad)
+
+
+def test_training_an_mlp_on_explained_episodes_lowers_both_losses():
+    torch.manual_seed(0)
+    theory = ActionModels(4, 5, 12, angle_dims=(1, 3)).fit(collect_transitions(1000, seed=0), steps=1500)
+    collector = Collector(
+        lambda: make_env(seed=0), None, frames_per_batch=50, trajs_per_batch=20, traj_format="cat", total_frames=-1
+    )
+    episodes = next(iter(collector))
+    collector.shutdown()
+    explained = AccuracyWeighting("lob")(ModelJacobianExplainer(theory, max_prediction_error=1.0)(episodes))
+    net = torch.nn.Sequential(torch.nn.Linear(4, 32), torch.nn.Tanh(), torch.nn.Linear(32, 5))
+    loss = EBNNLoss(QValueActor(net, in_keys=["observation"], action_space="one_hot"), slope_coef=1.0)
+    updater = SoftUpdate(loss, tau=0.05)
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    first = loss(explained.clone())
+    for _ in range(300):
+        out = loss(explained.clone())
+        opt.zero_grad()
+        (out["loss_value"] + out["loss_slope"]).backward()
+        opt.step()
+        updater.step()
+    last = loss(explained.clone())
+    assert last["loss_value"] < 0.5 * first["loss_value"]
+    assert last["loss_slope"] < 0.5 * first["loss_slope"]
