@@ -19,7 +19,7 @@ from ebnn_rl.functional import _check_finite, wrap_angle
 from ebnn_rl.models import action_index
 
 _FIELDS = ("states", "actions", "values", "slopes", "weights")
-_CDIST_BUDGET = 2**22  # distances held at once by one neighbour search (16 MiB of float32)
+_CDIST_BUDGET = 2**20  # distances held at once by one neighbour search (4 MiB of float32: cache-sized)
 
 
 class LocalQuadraticQ(nn.Module):
@@ -242,30 +242,37 @@ class LocalQuadraticQ(nn.Module):
         trust = (w[..., :near].sum(-1, keepdim=True) / valid[..., :near].sum(-1, keepdim=True).clamp_min(1)).clamp(0, 1)
         value_w = torch.cat([torch.ones_like(w[..., :near]), (1 - trust).expand_as(w[..., near:])], dim=-1) * kernel
         slope_w = torch.cat([w[..., :near], torch.zeros_like(w[..., near:])], dim=-1) * kernel
-        # normal equations in float64: quadratic features of spread-out neighbours are ill-conditioned
-        delta, y, g, value_w, slope_w = (t.double() for t in (delta, y, g, value_w, slope_w))
-        phi, dphi = self._features(delta)  # [N, A, k, P], [N, A, k, d, P]
-        M = torch.einsum("nakp,nak,nakq->napq", phi, value_w, phi)
-        M = M + torch.einsum("nakmp,nak,nakmq->napq", dphi, slope_w, dphi)
-        rhs = torch.einsum("nakp,nak,nak->nap", phi, value_w, y)
-        rhs = rhs + torch.einsum("nakmp,nak,nakm->nap", dphi, slope_w, g)
+        # Weighted least squares as a stack of rows: the k value rows, then d slope rows for each
+        # of the l nearest (the others carry no slope); normal equations in float64, since the
+        # quadratic features of spread-out neighbours are ill-conditioned.
+        delta = delta.double()
+        phi, dphi = self._features(delta), self._feature_slopes(delta[..., :near, :])  # [N,A,k,P], [N,A,l,d,P]
+        sv, ss = value_w.double().sqrt().unsqueeze(-1), slope_w[..., :near].double().sqrt()[..., None, None]
+        rows = torch.cat([phi * sv, (dphi * ss).flatten(-3, -2)], dim=-2)
+        targets = torch.cat(
+            [y.double() * sv.squeeze(-1), (g[..., :near, :].double() * ss.squeeze(-1)).flatten(-2)], dim=-1
+        )
+        M = rows.transpose(-1, -2) @ rows  # [N, A, P, P]
+        rhs = (rows.transpose(-1, -2) @ targets.unsqueeze(-1)).squeeze(-1)
         P = phi.shape[-1]
         ridge = [torch.full((1,), 1e-9), torch.full((d,), self.linear_ridge), torch.full((P - 1 - d,), self.ridge)]
         M = M + torch.diag(torch.cat(ridge).double())
         theta = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1).float()  # [N, A, P]
         return theta[..., 0], theta[..., 1 : 1 + d] / self.feature_scale
 
-    def _features(self, delta: torch.Tensor):
-        """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]`` and ``∂φ/∂δ_m`` ``[..., d, P]``."""
+    def _features(self, delta: torch.Tensor) -> torch.Tensor:
+        """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]``: ``q(δ) = θ·φ(δ)``."""
+        quad = self._pair_coef * delta[..., self._pair_j] * delta[..., self._pair_k]
+        return torch.cat([torch.ones_like(delta[..., :1]), delta, quad], dim=-1)
+
+    def _feature_slopes(self, delta: torch.Tensor) -> torch.Tensor:
+        """``∂φ/∂δ_m`` ``[..., d, P]``: ``∇q(δ) = (∂φ/∂δ) θ``."""
         d = self.obs_dim
         J, K, coef = self._pair_j, self._pair_k, self._pair_coef
-        quad = coef * delta[..., J] * delta[..., K]
-        phi = torch.cat([torch.ones_like(delta[..., :1]), delta, quad], dim=-1)
         m = torch.arange(d, device=delta.device).unsqueeze(-1)
         dquad = coef * ((J == m) * delta[..., None, K] + (K == m) * delta[..., None, J])  # [..., d, Q]
         eye = torch.eye(d, dtype=delta.dtype, device=delta.device).expand(*delta.shape[:-1], d, d)
-        dphi = torch.cat([torch.zeros_like(delta[..., None]), eye, dquad], dim=-1)
-        return phi, dphi
+        return torch.cat([torch.zeros_like(delta[..., None]), eye, dquad], dim=-1)
 
     # ------------------------------------------------------------------------------ adapters
 

@@ -1,0 +1,102 @@
+"""LocalQuadraticQ queries per second at several memory sizes, and EBNNLoss forward + backward
+time per batch against the value-only loss, in one run.
+
+    python tests/benchmarks/bench_learners.py [--threads 2] [--queries 4096] [--batch 256]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from torchrl.objectives.value.advantages import ValueEstimatorBase
+
+from ebnn_rl import keys
+from ebnn_rl.instance_q import LocalQuadraticQ
+from ebnn_rl.objectives import EBNNLoss
+
+
+class _GivenTargets(ValueEstimatorBase):
+    """Leaves precomputed targets in place, so only E6 itself is timed."""
+
+    def __init__(self):
+        super().__init__(value_network=None)
+
+    def forward(self, tensordict, **kwargs):
+        return tensordict
+
+    def value_estimate(self, tensordict, **kwargs):
+        return tensordict.get(keys.VALUE_TARGET)
+
+
+def timed(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
+    print(f"LocalQuadraticQ, {n_queries} queries, values and gradients for all 5 actions (l = 3, k = 9)")
+    print(f"{'instances/action':>17s} {'queries/s':>12s}")
+    queries = torch.rand(n_queries, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
+    for size in sizes:
+        q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]))
+        n = size * 5
+        obs = torch.rand(n, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
+        q.add(obs, torch.arange(n) % 5, torch.randn(n, 1), torch.randn(n, 4), torch.rand(n, 1))
+        seconds = timed(lambda q=q: q.evaluate(queries), repeats)
+        print(f"{size:17,d} {n_queries / seconds:12,.0f}")
+
+
+def bench_loss(batch: int, repeats: int) -> None:
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(4, 64), torch.nn.Tanh(), torch.nn.Linear(64, 64), torch.nn.Tanh(), torch.nn.Linear(64, 5)
+    )
+    td = TensorDict(
+        {
+            "observation": torch.randn(batch, 4),
+            "action": torch.nn.functional.one_hot(torch.randint(5, (batch,)), 5),
+            keys.VALUE_TARGET: torch.randn(batch, 1),
+            keys.SLOPE_TARGET: torch.randn(batch, 4),
+            keys.SLOPE_WEIGHT: torch.rand(batch, 1),
+        },
+        batch_size=[batch],
+    )
+    results = {}
+    for weighting in ("none", "lob"):
+        loss = EBNNLoss(net, weighting=weighting, delay_value=False)
+        loss.make_value_estimator(_GivenTargets())
+
+        def step(loss=loss):
+            out = loss(td)
+            (out["loss_value"] + out["loss_slope"]).backward()
+
+        results[weighting] = timed(step, repeats)
+    print(f"\nEBNNLoss forward + backward, batch {batch}, MLP 4-64-64-5")
+    print(f"{'value only (weighting=none)':32s} {results['none'] * 1e3:8.3f} ms")
+    ratio = results["lob"] / results["none"]
+    print(f"{'value + slope (weighting=lob)':32s} {results['lob'] * 1e3:8.3f} ms   ({ratio:.2f}x)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--queries", type=int, default=4096)
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    bench_instance_q((1_000, 10_000, 50_000), args.queries, args.repeats)
+    bench_loss(args.batch, max(args.repeats, 50))
+
+
+if __name__ == "__main__":
+    main()
