@@ -14,6 +14,7 @@ from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
+from ebnn_rl._utils import require
 
 
 class TDLambdaSlopeEstimator(ValueEstimatorBase):
@@ -144,7 +145,37 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         return net(obs), None
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(f"{type(self).__name__} needs {key!r} in the input tensordict")
-        return value
+        return require(tensordict, key, self)
+
+
+class PrecomputedTargets(ValueEstimatorBase):
+    """An estimator that uses the ``value_target`` and ``slope_target`` already in the data.
+
+    For :class:`~ebnn_rl.objectives.EBNNLoss` when targets are computed elsewhere, e.g. once per
+    replay sweep by a :class:`TDLambdaSlopeEstimator` over whole stored episodes, or given.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys(TDLambdaSlopeEstimator._AcceptedKeys):
+        pass
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self):
+        super().__init__(value_network=None)
+
+    @property
+    def in_keys(self):
+        return [self.tensor_keys.value_target, self.tensor_keys.slope_target]
+
+    @property
+    def out_keys(self):
+        return self.in_keys
+
+    def forward(self, tensordict: TensorDictBase, **kwargs) -> TensorDictBase:
+        for key in self.in_keys:
+            require(tensordict, key, self)
+        return tensordict
+
+    def value_estimate(self, tensordict, target_params=None, next_value=None, **kwargs) -> torch.Tensor:
+        return require(tensordict, self.tensor_keys.value_target, self)

@@ -13,6 +13,7 @@ from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
+from ebnn_rl._utils import require
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 
 WEIGHTINGS = ("lob", "uniform", "none")
@@ -111,14 +112,12 @@ class EBNNLoss(LossModule):
         return self
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """Passes this loss's key names on to the estimator, for every key it accepts."""
         estimator = getattr(self, "_value_estimator", None)
-        if estimator is not None and isinstance(estimator, TDLambdaSlopeEstimator):
-            k = self.tensor_keys
-            names = (
-                "observation", "action_value", "reward", "done", "terminated",
-                "model_jacobian", "reward_gradient", "value_target", "slope_target",
-            )  # fmt: skip
-            estimator.set_keys(**{name: getattr(k, name) for name in names})
+        if estimator is not None:
+            accepted = {f.name for f in dataclasses.fields(estimator._AcceptedKeys)}
+            k = dataclasses.asdict(self.tensor_keys)
+            estimator.set_keys(**{name: k[name] for name in k if name in accepted and name != "priority"})
 
     @property
     def in_keys(self):
@@ -185,7 +184,4 @@ class EBNNLoss(LossModule):
         return weight.to(like.dtype)
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(f"{type(self).__name__} needs {key!r} in the input tensordict")
-        return value
+        return require(tensordict, key, self)

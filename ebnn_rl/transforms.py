@@ -16,6 +16,7 @@ from torchrl.envs.transforms import Transform
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
+from ebnn_rl._utils import require
 from ebnn_rl.models import ActionModels
 
 
@@ -39,10 +40,7 @@ class _KeyedTransform(Transform):
         return self
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
-        value = tensordict.get(key, None)
-        if value is None:
-            raise KeyError(f"{type(self).__name__} needs {key!r} in the input tensordict")
-        return value
+        return require(tensordict, key, self)
 
 
 class ModelJacobianExplainer(_KeyedTransform):

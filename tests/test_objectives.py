@@ -8,28 +8,14 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.modules import QValueActor
 from torchrl.objectives import SoftUpdate
-from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import keys
-from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
 from ebnn_rl.models import ActionModels
 from ebnn_rl.objectives import EBNNLoss
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
 from envs.torchrl_env import make_env
 from envs.transitions import collect_transitions
-
-
-class GivenTargets(ValueEstimatorBase):
-    """An estimator that leaves the targets already in the data (to test E6 on known targets)."""
-
-    def __init__(self):
-        super().__init__(value_network=None)
-
-    def forward(self, tensordict, **kwargs):
-        return tensordict
-
-    def value_estimate(self, tensordict, **kwargs):
-        return tensordict.get(keys.VALUE_TARGET)
 
 
 def linear_q(weights: torch.Tensor) -> torch.nn.Module:
@@ -56,7 +42,7 @@ def batch(n=8, d=4, seed=0):
 
 def given_loss(net, **kw) -> EBNNLoss:
     loss = EBNNLoss(net, **kw)
-    loss.make_value_estimator(GivenTargets())
+    loss.make_value_estimator(PrecomputedTargets())
     return loss
 
 
@@ -131,7 +117,7 @@ def test_set_keys_end_to_end():
     td.rename_key_(keys.SLOPE_TARGET, ("mine", "slope"))
     loss = EBNNLoss(QValueActor(linear_q(W), in_keys=["obs"], action_space="one_hot"), slope_coef=1.0)
     loss.set_keys(slope_weight=("mine", "C"), observation="obs", slope_target=("mine", "slope"))
-    loss.make_value_estimator(GivenTargets())
+    loss.make_value_estimator(PrecomputedTargets())
     reference = given_loss(linear_q(W))(batch())
     torch.testing.assert_close(loss(td)["loss_slope"], reference["loss_slope"])
     assert ("mine", "C") in loss.in_keys

@@ -10,24 +10,13 @@ loop is timed on ``--loop`` transitions and reported per transition.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from _timing import timed
 from tensordict import TensorDict
 
 from ebnn_rl.models import ActionModels
 from ebnn_rl.transforms import ModelJacobianExplainer
-
-
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

@@ -7,39 +7,15 @@ time per batch against the value-only loss, in one run.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from _timing import timed
 from tensordict import TensorDict
-from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import keys
+from ebnn_rl.estimators import PrecomputedTargets
 from ebnn_rl.instance_q import LocalQuadraticQ
 from ebnn_rl.objectives import EBNNLoss
-
-
-class _GivenTargets(ValueEstimatorBase):
-    """Leaves precomputed targets in place, so only E6 itself is timed."""
-
-    def __init__(self):
-        super().__init__(value_network=None)
-
-    def forward(self, tensordict, **kwargs):
-        return tensordict
-
-    def value_estimate(self, tensordict, **kwargs):
-        return tensordict.get(keys.VALUE_TARGET)
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
@@ -73,7 +49,7 @@ def bench_loss(batch: int, repeats: int) -> None:
     results = {}
     for weighting in ("none", "lob"):
         loss = EBNNLoss(net, weighting=weighting, delay_value=False)
-        loss.make_value_estimator(_GivenTargets())
+        loss.make_value_estimator(PrecomputedTargets())  # targets given: only E6 itself is timed
 
         def step(loss=loss):
             out = loss(td)
