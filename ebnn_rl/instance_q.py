@@ -12,7 +12,6 @@ import itertools
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.modules import QValueModule
 
 from ebnn_rl import keys
 from ebnn_rl.functional import _check_finite, wrap_angle
@@ -283,5 +282,16 @@ class LocalQuadraticQ(nn.Module):
         return TensorDictModule(self, in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION_VALUE, keys.ACTION_VALUE_GRAD])
 
     def greedy_policy(self) -> TensorDictSequential:
-        """The greedy policy: TorchRL's ``QValueModule`` over these action values (one-hot)."""
-        return TensorDictSequential(self.as_value_network(), QValueModule(action_space="one_hot"))
+        """The greedy policy in TorchRL's ``QValueModule`` convention: writes a one-hot
+        ``action`` and ``chosen_action_value``. Ties (an empty memory gives all zeros) go to the
+        lowest index, where ``QValueModule``'s one-hot would mark every tied action."""
+        greedy = TensorDictModule(
+            _greedy_one_hot, in_keys=[keys.ACTION_VALUE], out_keys=[keys.ACTION, "chosen_action_value"]
+        )
+        return TensorDictSequential(self.as_value_network(), greedy)
+
+
+def _greedy_one_hot(action_value: torch.Tensor):
+    best = action_value.argmax(-1, keepdim=True)
+    one_hot = torch.zeros_like(action_value, dtype=torch.long).scatter_(-1, best, 1)
+    return one_hot, action_value.gather(-1, best)

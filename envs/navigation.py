@@ -106,6 +106,29 @@ class Arena:
         xy = 0.5 * (from_goal + from_obstacle)
         return np.concatenate([xy, heading[..., None]], axis=-1)
 
+    def position_jacobian(self, observation) -> np.ndarray:
+        """``∂(local view)/∂(x, y)`` ``[..., 4, 2]`` at the pose seen in ``observation [..., 4]``.
+
+        For a centre ``c`` with ``u = c − p``: ``∂d/∂p = −u/‖u‖`` and ``∂θ/∂p = (u_y, −u_x)/‖u‖²``.
+        """
+        xy = self.pose_from_local_view(observation)[..., :2]
+        rows = []
+        for centre in (self.goal, self.obstacle):
+            u = np.asarray(centre) - xy
+            r2 = np.maximum((u**2).sum(-1, keepdims=True), 1e-12)
+            rows += [-u / np.sqrt(r2), np.stack([u[..., 1], -u[..., 0]], -1) / r2]
+        return np.stack(rows, axis=-2)
+
+    def picture(self) -> dict:
+        """The geometry :class:`ebnn_rl.rerun_log.ArenaPicture` draws."""
+        return {
+            "size": self.size,
+            "obstacle": self.obstacle,
+            "obstacle_size": self.obstacle_size,
+            "goal": self.goal,
+            "goal_radius": self.goal_radius,
+        }
+
     def is_free(self, xy) -> np.ndarray:
         """Whether the agent placed at ``xy [..., 2]`` touches neither a wall nor the obstacle."""
         xy = np.asarray(xy, dtype=np.float64)

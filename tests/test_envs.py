@@ -199,3 +199,14 @@ def test_noise_is_seeded_and_changes_outcomes():
         runs.append(env.rollout(10, policy=replay(actions), break_when_any_done=False))
     torch.testing.assert_close(runs[0]["next", "observation"], runs[1]["next", "observation"])
     assert not torch.allclose(runs[0]["next", "observation"], runs[2]["next", "observation"])
+
+
+def test_position_jacobian_matches_finite_differences():
+    poses = np.stack([ARENA.sample_start(np.random.default_rng(i)) for i in range(20)])
+    jac = ARENA.position_jacobian(ARENA.local_view(poses))
+    eps = 1e-6
+    for k in range(2):
+        step = np.zeros(3)
+        step[k] = eps
+        diff = (ARENA.local_view(poses + step) - ARENA.local_view(poses - step)) / (2 * eps)
+        np.testing.assert_allclose(jac[..., k], diff, atol=1e-5)

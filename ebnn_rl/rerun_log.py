@@ -1,0 +1,224 @@
+"""Recordings of EBNN runs for the rerun viewer: a TorchRL ``Logger`` and ``log_explanation``.
+
+Entity tree (the default blueprint mounts it):
+
+* ``arena/walls``, ``arena/obstacle``, ``arena/goal`` — static;
+* ``episode/observed`` (path), ``episode/predicted`` (post-facto predicted next positions, with
+  lines from each observed next position), ``episode/slope`` (``∂Q(s_t, a_t)/∂(x, y)`` arrows);
+* ``explanation/{accuracy,slope_weight,value_target,q_value}`` on timeline ``step``;
+* ``metrics/...`` scalars on their own timelines (``episode``, ``update``), ``log`` text.
+
+Nothing here knows the task: the arena geometry and the local-view-to-world map come in as
+arguments, so any TorchRL env with a 2-D picture can be recorded.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+import torch
+from tensordict import TensorDictBase
+from torchrl.record.loggers import Logger
+
+from ebnn_rl import keys
+
+APP_ID = "ebnn_rl"
+
+
+@dataclass(frozen=True)
+class ArenaPicture:
+    """What :func:`log_arena` draws: a square of half-width ``size``, a square obstacle of
+    half-width ``obstacle_size`` at ``obstacle``, a goal circle of ``goal_radius`` at ``goal``."""
+
+    size: float
+    obstacle: tuple[float, float]
+    obstacle_size: float
+    goal: tuple[float, float]
+    goal_radius: float
+
+
+def default_blueprint(size: float = 1.0) -> rrb.Blueprint:
+    """A 2-D view of the arena beside time series of the explanation and of the metrics, and the log."""
+    bounds = rrb.VisualBounds2D(x_range=[-size * 1.1, size * 1.1], y_range=[-size * 1.1, size * 1.1])
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/", contents=["/arena/**", "/episode/**"], name="arena", visual_bounds=bounds),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/explanation", name="explanation (per step)"),
+                rrb.TimeSeriesView(origin="/metrics", name="metrics"),
+                rrb.TextLogView(origin="/log", name="log"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunLogger(Logger):
+    """A TorchRL ``Logger`` writing one ``.rrd`` file, ``<log_dir>/<exp_name>.rrd``.
+
+    ``log_scalar(name, value, step)`` puts ``value`` under ``metrics/<name>`` at ``step`` of the
+    timeline ``timeline`` (default ``"update"``); ``shutdown`` flushes and closes the file.
+    ``recording`` is the underlying ``rerun.RecordingStream``, for :func:`log_explanation`.
+    """
+
+    def __init__(self, exp_name: str, log_dir: str, *, timeline: str = "update", arena_size: float = 1.0):
+        self.timeline = timeline
+        self._arena_size = arena_size
+        super().__init__(exp_name=exp_name, log_dir=log_dir)
+
+    @property
+    def path(self) -> str:
+        return os.path.join(self.log_dir, f"{self.exp_name}.rrd")
+
+    def _create_experiment(self) -> rr.RecordingStream:
+        os.makedirs(self.log_dir, exist_ok=True)
+        recording = rr.RecordingStream(APP_ID, recording_id=str(uuid.uuid4()))
+        recording.save(self.path, default_blueprint=default_blueprint(self._arena_size))
+        return recording
+
+    @property
+    def recording(self) -> rr.RecordingStream:
+        return self.experiment
+
+    def log_scalar(self, name: str, value: float, step: int | None = None, *, timeline: str | None = None) -> None:
+        if step is not None:
+            self.experiment.set_time(timeline or self.timeline, sequence=int(step))
+        self.experiment.log(f"metrics/{name}", rr.Scalars(float(value)))
+
+    def log_str(self, name: str, value: str, step: int | None = None) -> None:
+        if step is not None:
+            self.experiment.set_time(self.timeline, sequence=int(step))
+        self.experiment.log("log", rr.TextLog(f"{name}: {value}"))
+
+    def log_hparams(self, cfg) -> None:
+        from omegaconf import DictConfig, OmegaConf
+
+        flat = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+        text = "\n".join(f"{k}: {v}" for k, v in _flatten(flat).items())
+        self.experiment.log("hparams", rr.TextDocument(text), static=True)
+
+    def log_histogram(self, name: str, data: Sequence, **kwargs) -> None:
+        bins = int(kwargs.get("bins", 20))
+        counts, _ = np.histogram(np.asarray(data, dtype=np.float64), bins=bins)
+        if kwargs.get("step") is not None:
+            self.experiment.set_time(self.timeline, sequence=int(kwargs["step"]))
+        self.experiment.log(f"histograms/{name}", rr.BarChart(counts))
+
+    def log_video(self, name: str, video: torch.Tensor, step: int | None = None, **kwargs) -> None:
+        """``video [T, C, H, W]`` (or ``[N, T, C, H, W]``, first clip) as images on timeline ``frame``."""
+        frames = torch.as_tensor(video)
+        if frames.ndim == 5:
+            frames = frames[0]
+        if frames.ndim != 4:
+            raise ValueError(f"video must be [T, C, H, W] or [N, T, C, H, W], got shape {tuple(frames.shape)}")
+        for t, frame in enumerate(frames.permute(0, 2, 3, 1).cpu().numpy()):
+            self.experiment.set_time("frame", sequence=t)
+            self.experiment.log(f"videos/{name}", rr.Image(frame))
+
+    def shutdown(self, timeout: float | None = None) -> None:
+        if self._service_shutdown:
+            return
+        self.experiment.flush()
+        self.experiment.disconnect()
+        self._service_shutdown = True
+
+    def __repr__(self) -> str:
+        return f"RerunLogger(exp_name={self.exp_name!r}, path={self.path!r})"
+
+
+def get_logger(logger_type: str, log_dir: str, exp_name: str, **kwargs) -> Logger:
+    """``"rerun"`` beside TorchRL's own loggers (``"csv"``, ``"tensorboard"``, ...)."""
+    if logger_type == "rerun":
+        return RerunLogger(exp_name, log_dir, **kwargs)
+    from torchrl.record.loggers import get_logger as torchrl_get_logger
+
+    return torchrl_get_logger(logger_type, log_dir, exp_name, **kwargs)
+
+
+def log_arena(recording: rr.RecordingStream, arena: ArenaPicture) -> None:
+    """The static arena: walls as a closed line strip, the obstacle box, the goal circle."""
+    s = arena.size
+    walls = np.array([[-s, -s], [s, -s], [s, s], [-s, s], [-s, -s]])
+    recording.log("arena/walls", rr.LineStrips2D([walls], colors=[[90, 90, 100]], radii=0.01), static=True)
+    recording.log(
+        "arena/obstacle",
+        rr.Boxes2D(centers=[arena.obstacle], half_sizes=[[arena.obstacle_size] * 2], colors=[[160, 80, 80]]),
+        static=True,
+    )
+    recording.log(
+        "arena/goal",
+        rr.Ellipses2D(centers=[arena.goal], half_sizes=[[arena.goal_radius] * 2], colors=[[80, 170, 80]]),
+        static=True,
+    )
+
+
+def log_explanation(
+    recording: rr.RecordingStream,
+    episode: TensorDictBase,
+    *,
+    index: int,
+    to_world: Callable[[np.ndarray], np.ndarray],
+    position_jacobian: Callable[[np.ndarray], np.ndarray],
+    q_value: torch.Tensor | None = None,
+    q_slope: torch.Tensor | None = None,
+    arrow_scale: float = 0.1,
+) -> None:
+    """One explained episode ``[T]`` on timelines ``episode`` (= ``index``) and ``step``.
+
+    ``to_world(observation [T, d]) -> pose [T, ≥2]`` maps observations to world positions;
+    ``position_jacobian(observation [T, d]) -> [T, d, 2]`` is ``∂s/∂(x, y)``, so the slope of
+    Q with respect to the position is ``∂Q/∂s · ∂s/∂(x, y)`` (chain rule). ``q_value [T]`` and
+    ``q_slope [T, d]`` are ``Q(s_t, a_t)`` and ``∂Q(s_t, a_t)/∂s`` under the current learner.
+    """
+    obs = episode.get(keys.OBSERVATION).detach().cpu().numpy()
+    nxt = episode.get(("next", keys.OBSERVATION)).detach().cpu().numpy()
+    predicted = episode.get(keys.PREDICTED_OBSERVATION).detach().cpu().numpy()
+    observed_xy = to_world(np.concatenate([obs, nxt[-1:]]))[:, :2]
+    predicted_xy = to_world(predicted)[:, :2]
+    T = len(obs)
+    recording.set_time("episode", sequence=int(index))
+    recording.log("episode/observed", rr.LineStrips2D([observed_xy], colors=[[40, 80, 200]], radii=0.008))
+    recording.log("episode/observed/points", rr.Points2D(observed_xy, radii=0.015, colors=[[40, 80, 200]]))
+    pairs = np.stack([observed_xy[1:], predicted_xy], axis=1)
+    recording.log("episode/predicted", rr.Points2D(predicted_xy, radii=0.012, colors=[[230, 140, 30]]))
+    recording.log("episode/predicted/error", rr.LineStrips2D(list(pairs), colors=[[230, 140, 30]], radii=0.004))
+    if q_slope is not None:
+        jac = position_jacobian(obs)  # [T, d, 2]
+        slope_xy = np.einsum("td,tdk->tk", q_slope.detach().cpu().numpy(), jac)
+        recording.log(
+            "episode/slope",
+            rr.Arrows2D(origins=observed_xy[:-1], vectors=arrow_scale * slope_xy, colors=[[200, 40, 160]], radii=0.004),
+        )
+    series = {
+        "accuracy": episode.get(keys.ACCURACY, None),
+        "slope_weight": episode.get(keys.SLOPE_WEIGHT, None),
+        "value_target": episode.get(keys.VALUE_TARGET, None),
+        "q_value": q_value,
+    }
+    steps = rr.TimeColumn("step", sequence=np.arange(T))
+    episode_column = rr.TimeColumn("episode", sequence=np.full(T, int(index)))
+    for name, values in series.items():
+        if values is None:
+            continue
+        column = values.detach().cpu().reshape(T).double().numpy()
+        recording.send_columns(
+            f"explanation/{name}", indexes=[episode_column, steps], columns=rr.Scalars.columns(scalars=column)
+        )
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{name}."))
+        else:
+            out[name] = value
+    return out

@@ -1,0 +1,116 @@
+"""EBNN Q-learning with experience replay on the navigation task (Mitchell & Thrun 1993, §2.4, §3).
+
+    python recipes/train.py [weighting=none] [learner=mlp] [theory_size=5] [episodes=100]
+    python recipes/train.py run_dir=outputs/train/X resume=true
+
+Each episode is collected with TorchRL's ``Collector`` under ε-greedy exploration, explained
+once as it is written to the replay buffer (E1-E3), and then replayed: value and slope targets
+of every stored episode are recomputed under the current Q (E4, E5) and the learner refitted.
+Every ``evaluation.eval_every`` episodes the greedy policy's success rate on the fixed test
+starts goes to ``<run_dir>/metrics.csv``; every episode's explanation goes to ``ebnn.rrd``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig
+from tqdm.auto import tqdm
+
+from envs import navigation
+from recipes import training as T
+
+
+@hydra.main(config_path="config", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    T.check_config(cfg)
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    task, env, theory = T.make_env_and_theory(cfg)
+    torch.manual_seed(cfg.seed)  # after the theory, which may or may not have been trained just now
+    arena, step_limit = env.arena, navigation.task_config(**task)["step_limit"]
+    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
+    learner = T.make_learner(cfg, env.action_spec)
+    policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
+    starts = navigation.start_poses(
+        cfg.evaluation.test_starts, cfg.evaluation.test_seed, split=cfg.evaluation.split, **_arena(task)
+    )
+    evaluator = T.Evaluator(task, starts)
+    state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0}
+    checkpoint = run_dir / T.CHECKPOINT
+    if cfg.resume and checkpoint.exists():
+        state = _resume(checkpoint, learner, rb, egreedy, env)
+    elif checkpoint.exists():
+        raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")
+    logger = T.open_recording(run_dir, arena) if cfg.logging.rerun else None
+    start_time = T.now() - state["wall_time_s"]
+
+    def evaluate(episode: int) -> None:
+        success = evaluator.success_rate(learner.action_values)
+        wall = round(T.now() - start_time, 3)
+        state["metrics"].append(
+            {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
+        )
+        T.write_metrics(state["metrics"], run_dir / "metrics.csv")
+        if logger is not None:
+            logger.log_scalar("success_rate", success, step=episode, timeline="episode")
+        bar.set_postfix(success=f"{success:.2f}")
+
+    bar = tqdm(total=cfg.episodes, initial=state["episode"], desc="episodes", disable=not cfg.progress)
+    if state["episode"] == 0:
+        evaluate(0)
+    for episode in range(state["episode"] + 1, cfg.episodes + 1):
+        batch = T.collect_episode(env, policy, step_limit)
+        batch["collector", "traj_ids"] = torch.full_like(batch["collector", "traj_ids"], episode)
+        first = len(rb)
+        rb.extend(batch)  # explained (E1-E3) as it is written
+        data = learner.replay(rb, cfg.replay.sweeps)
+        egreedy.step()
+        state["episode"], state["env_steps"] = episode, state["env_steps"] + batch.numel()
+        if logger is not None and episode % cfg.logging.explanation_every == 0:
+            T.record_episode(logger, learner, data, episode, first, arena)
+        if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:
+            evaluate(episode)
+        if episode % cfg.checkpoint_every == 0 or episode == cfg.episodes:
+            _checkpoint(checkpoint, state, learner, rb, egreedy, env, start_time, logger)
+        bar.update()
+    bar.close()
+    if logger is not None:
+        logger.shutdown()
+    last = state["metrics"][-1]
+    print(
+        f"{cfg.learner.name}, weighting={cfg.weighting}, theory {cfg.theory_size}/action: "
+        f"success {last['success_rate']:.2f} after {last['episode']} episodes, {last['env_steps']} steps, "
+        f"{last['wall_time_s']:.0f} s; run directory {run_dir}"
+    )
+
+
+def _arena(task: dict) -> dict:
+    fields = {f for f in navigation.Arena.__dataclass_fields__}
+    return {k: v for k, v in task.items() if k in fields}
+
+
+def _checkpoint(path, state, learner, rb, egreedy, env, start_time, logger) -> None:
+    state["wall_time_s"] = T.now() - start_time
+    if logger is not None:
+        logger.flush()
+    replay = rb[: len(rb)]  # the stored episodes only, not the buffer's whole preallocated storage
+    full = dict(
+        state, learner=learner.state_dict(), replay=replay, exploration=egreedy.state_dict(), rng=T.rng_state(env)
+    )
+    T.save_checkpoint(path, full)
+
+
+def _resume(path, learner, rb, egreedy, env) -> dict:
+    saved = torch.load(path, weights_only=False)
+    learner.load_state_dict(saved.pop("learner"))
+    rb.extend(saved.pop("replay"))  # explained again on write: the same explanations
+    egreedy.load_state_dict(saved.pop("exploration"))
+    T.set_rng_state(env, saved.pop("rng"))
+    return saved
+
+
+if __name__ == "__main__":
+    main()

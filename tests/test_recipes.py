@@ -1,0 +1,143 @@
+"""The training recipe end to end, in subprocesses: smoke runs, recordings, determinism, resume, bad config."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from recipes.training import rerun_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+# a small theory, trained once for the whole module into its own folder
+THEORY = ["theory.steps=300", "theory.held_out_per_action=200", "theory_size=80"]
+
+
+@pytest.fixture(scope="module")
+def theory_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("theories")
+
+
+def train(run_dir, theory_dir, *overrides, check=True, wait=True):
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"run_dir={run_dir}", f"theory.dir={theory_dir}",
+           "progress=false", *THEORY, *overrides]  # fmt: skip
+    env = dict(os.environ, MUJOCO_GL="disable")
+    if not wait:
+        return subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    out = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    if check and out.returncode != 0:
+        raise AssertionError(out.stderr[-3000:])
+    return out
+
+
+def metrics(run_dir) -> list[dict]:
+    with open(Path(run_dir) / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def without_wall_time(rows):
+    return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory, theory_dir):
+    run_dir = tmp_path_factory.mktemp("local") / "run"
+    train(run_dir, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
+    return run_dir
+
+
+def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
+    rows = metrics(local_run)
+    assert [int(r["episode"]) for r in rows] == [0, 2, 4, 6]
+    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
+    steps = int(rows[-1]["env_steps"])
+    rrd = local_run / "ebnn.rrd"
+    assert subprocess.run([rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    counts, values = {}, []
+    for chunk in RrdReader(str(rrd)).stream().to_chunks():
+        counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+        if chunk.entity_path.startswith("/explanation/"):
+            values += [v for row in chunk.to_record_batch().column("Scalars:scalars").to_pylist() for v in row]
+    for name in ("accuracy", "slope_weight", "value_target", "q_value"):
+        assert counts[f"/explanation/{name}"] == steps  # one per step of every episode
+    for path in ("/episode/observed", "/episode/predicted", "/episode/slope"):
+        assert counts[path] == 6
+    assert counts["/metrics/success_rate"] == 4
+    assert np.isfinite(values).all()
+
+
+def test_smoke_run_mlp(tmp_path, theory_dir):
+    run_dir = tmp_path / "mlp"
+    train(run_dir, theory_dir, "learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
+          "learner.updates_per_sweep=5")  # fmt: skip
+    assert [int(r["episode"]) for r in metrics(run_dir)] == [0, 2, 4]
+    assert (run_dir / "ebnn.rrd").exists() and (run_dir / "checkpoint.pt").exists()
+
+
+def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir):
+    again = tmp_path / "again"
+    train(again, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
+    assert without_wall_time(metrics(again)) == without_wall_time(metrics(local_run))
+    other = tmp_path / "other_seed"
+    train(other, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", "seed=1")
+    assert without_wall_time(metrics(other)) != without_wall_time(metrics(local_run))
+
+
+def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir):
+    args = ["episodes=12", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20"]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    train(whole, theory_dir, *args)
+    proc = train(killed, theory_dir, *args, wait=False)
+    deadline = time.time() + 120
+    while not (killed / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before_kill = int(metrics(killed)[-1]["episode"])
+    assert done_before_kill < 12, "the run finished before it could be killed"
+    verify = [rerun_cli(), "rrd", "verify"]
+    train(killed, theory_dir, *args, "resume=true")
+    assert without_wall_time(metrics(killed)) == without_wall_time(metrics(whole))
+    # the recording up to the kill is repaired and verifies; the resumed part is a second file
+    for rrd in (killed / "ebnn.rrd", killed / "ebnn.1.rrd"):
+        assert subprocess.run([*verify, str(rrd)], capture_output=True).returncode == 0
+
+
+def test_an_existing_run_is_not_overwritten(local_run, theory_dir):
+    out = train(local_run, theory_dir, "episodes=6", check=False)
+    assert out.returncode != 0 and "resume=true" in out.stderr
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("learner.name=transformer", "learner.name must be one of"),
+        ("lmbda=1.5", "lmbda must lie in"),
+        ("evaluation.eval_every=0", "evaluation.eval_every must be a positive integer"),
+        ("weighting=lob*", "weighting must be one of"),
+    ],
+)
+def test_bad_config_fails_fast(tmp_path, theory_dir, override, message):
+    start = time.perf_counter()
+    out = train(tmp_path / "bad", theory_dir, override, check=False)
+    assert out.returncode != 0 and message in out.stderr
+    assert not (tmp_path / "bad" / "metrics.csv").exists()
+    assert time.perf_counter() - start < 60
+
+
+def test_missing_theory_that_cannot_be_made(tmp_path):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the theory folder would go")
+    start = time.perf_counter()
+    out = train(tmp_path / "run", blocker / "theories", check=False)
+    assert out.returncode != 0 and "cannot be made" in out.stderr
+    assert time.perf_counter() - start < 60

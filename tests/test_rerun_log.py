@@ -1,0 +1,105 @@
+"""RerunLogger and log_explanation: files that verify, and contents read back with rerun's API."""
+
+from __future__ import annotations
+
+import collections
+import subprocess
+
+import numpy as np
+import pytest
+import torch
+from rerun.chunk import RrdReader
+from tensordict import TensorDict
+from torchrl.record.loggers import CSVLogger
+
+from ebnn_rl import keys
+from ebnn_rl.rerun_log import ArenaPicture, RerunLogger, get_logger, log_arena, log_explanation
+from envs.navigation import Arena
+from recipes.training import rerun_cli
+
+ARENA = Arena()
+
+
+def verify(path) -> subprocess.CompletedProcess:
+    return subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True)
+
+
+def rows_per_entity(path) -> collections.Counter:
+    counts = collections.Counter()
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        counts[chunk.entity_path] += chunk.num_rows
+    return counts
+
+
+def explained_episode(T=7):
+    rng = np.random.default_rng(0)
+    poses = np.stack([ARENA.sample_start(rng) for _ in range(T + 1)])
+    obs = torch.tensor(ARENA.local_view(poses), dtype=torch.float32)
+    return TensorDict(
+        {
+            "observation": obs[:-1],
+            "action": torch.nn.functional.one_hot(torch.randint(5, (T,)), 5),
+            keys.PREDICTED_OBSERVATION: obs[1:] + 0.01,
+            keys.ACCURACY: torch.rand(T, 1),
+            keys.SLOPE_WEIGHT: torch.rand(T, 1),
+            keys.VALUE_TARGET: torch.randn(T, 1),
+            "next": {"observation": obs[1:]},
+        },
+        batch_size=[T],
+    )
+
+
+def test_logger_methods_write_a_valid_recording(tmp_path):
+    logger = RerunLogger("run", str(tmp_path))
+    for step in range(5):
+        logger.log_scalar("loss", 1.0 / (step + 1), step=step)
+    logger.with_prefix("eval").log_metrics({"success": 0.5}, step=3)
+    logger.log_str("note", "hello", step=1)
+    logger.log_hparams({"gamma": 0.8, "learner": {"name": "local_quadratic"}})
+    logger.log_histogram("errors", torch.randn(100), step=2)
+    logger.log_video("rollout", torch.randint(0, 255, (3, 3, 8, 8), dtype=torch.uint8))
+    logger.shutdown()
+    assert verify(logger.path).returncode == 0
+    counts = rows_per_entity(logger.path)
+    assert counts["/metrics/loss"] == 5 and counts["/metrics/eval/success"] == 1
+    assert counts["/log"] == 1 and counts["/hparams"] == 1 and counts["/histograms/errors"] == 1
+    assert counts["/videos/rollout"] == 3
+    values = [
+        chunk.to_record_batch().column("Scalars:scalars").to_pylist()
+        for chunk in RrdReader(logger.path).stream().filter(content="/metrics/loss").to_chunks()
+    ]
+    flat = sorted(v for batch in values for row in batch for v in row)
+    assert flat == pytest.approx(sorted(1.0 / (s + 1) for s in range(5)))
+
+
+def test_get_logger_picks_rerun_or_torchrl(tmp_path):
+    assert isinstance(get_logger("rerun", str(tmp_path), "a"), RerunLogger)
+    assert isinstance(get_logger("csv", str(tmp_path), "b"), CSVLogger)
+
+
+def test_log_explanation_contents(tmp_path):
+    logger = RerunLogger("explained", str(tmp_path))
+    log_arena(logger.recording, ArenaPicture(**ARENA.picture()))
+    T = 7
+    for index in range(2):
+        log_explanation(
+            logger.recording,
+            explained_episode(T),
+            index=index,
+            to_world=ARENA.pose_from_local_view,
+            position_jacobian=ARENA.position_jacobian,
+            q_value=torch.randn(T),
+            q_slope=torch.randn(T, 4),
+        )
+    logger.shutdown()
+    assert verify(logger.path).returncode == 0
+    counts = rows_per_entity(logger.path)
+    for name in ("accuracy", "slope_weight", "value_target", "q_value"):
+        assert counts[f"/explanation/{name}"] == 2 * T
+    for path in ("/episode/observed", "/episode/predicted", "/episode/slope"):
+        assert counts[path] == 2
+    assert counts["/arena/walls"] == counts["/arena/obstacle"] == counts["/arena/goal"] == 1
+    arrows = RrdReader(logger.path).stream().filter(content="/episode/slope").to_chunks()
+    rows = [row for c in arrows for row in c.to_record_batch().column("Arrows2D:vectors").to_pylist()]
+    vectors = np.concatenate([np.array(row) for row in rows])
+    assert vectors.shape == (2 * T, 2) and np.isfinite(vectors).all()
