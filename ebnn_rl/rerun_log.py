@@ -5,8 +5,11 @@ Entity tree (the default blueprint mounts it):
 * ``arena/walls``, ``arena/obstacle``, ``arena/goal`` — static;
 * ``episode/observed`` (path), ``episode/predicted`` (post-facto predicted next positions, with
   lines from each observed next position), ``episode/slope`` (``∂Q(s_t, a_t)/∂(x, y)`` arrows);
-* ``explanation/{accuracy,slope_weight,value_target,q_value}`` on timeline ``step``;
-* ``metrics/...`` scalars on their own timelines (``episode``, ``update``), ``log`` text.
+* ``explanation/{accuracy,slope_weight,value_target,q_value}`` per step;
+* ``metrics/...`` scalars, ``log`` text.
+
+Timelines: ``env_step`` (environment steps across the run, the default), ``episode``, ``step``
+(within an episode) and ``update`` (the logger's default for scalars).
 
 Nothing here knows the task: the arena geometry and the local-view-to-world map come in as
 arguments, so any TorchRL env with a 2-D picture can be recorded.
@@ -56,6 +59,7 @@ def default_blueprint(size: float = 1.0) -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline="env_step"),
         collapse_panels=True,
     )
 
@@ -164,13 +168,15 @@ def log_explanation(
     episode: TensorDictBase,
     *,
     index: int,
+    first_step: int = 0,
     to_world: Callable[[np.ndarray], np.ndarray],
     position_jacobian: Callable[[np.ndarray], np.ndarray],
     q_value: torch.Tensor | None = None,
     q_slope: torch.Tensor | None = None,
     arrow_scale: float = 0.1,
 ) -> None:
-    """One explained episode ``[T]`` on timelines ``episode`` (= ``index``) and ``step``.
+    """One explained episode ``[T]`` on timelines ``episode`` (= ``index``), ``step`` (within the
+    episode) and ``env_step`` (``first_step + step``, across the run: the default timeline).
 
     ``to_world(observation [T, d]) -> pose [T, ≥2]`` maps observations to world positions;
     ``position_jacobian(observation [T, d]) -> [T, d, 2]`` is ``∂s/∂(x, y)``, so the slope of
@@ -184,6 +190,7 @@ def log_explanation(
     predicted_xy = to_world(predicted)[:, :2]
     T = len(obs)
     recording.set_time("episode", sequence=int(index))
+    recording.set_time("env_step", sequence=int(first_step))
     recording.log("episode/observed", rr.LineStrips2D([observed_xy], colors=[[40, 80, 200]], radii=0.008))
     recording.log("episode/observed/points", rr.Points2D(observed_xy, radii=0.015, colors=[[40, 80, 200]]))
     pairs = np.stack([observed_xy[1:], predicted_xy], axis=1)
@@ -204,12 +211,15 @@ def log_explanation(
     }
     steps = rr.TimeColumn("step", sequence=np.arange(T))
     episode_column = rr.TimeColumn("episode", sequence=np.full(T, int(index)))
+    env_steps = rr.TimeColumn("env_step", sequence=int(first_step) + np.arange(T))
     for name, values in series.items():
         if values is None:
             continue
         column = values.detach().cpu().reshape(T).double().numpy()
         recording.send_columns(
-            f"explanation/{name}", indexes=[episode_column, steps], columns=rr.Scalars.columns(scalars=column)
+            f"explanation/{name}",
+            indexes=[episode_column, steps, env_steps],
+            columns=rr.Scalars.columns(scalars=column),
         )
 
 

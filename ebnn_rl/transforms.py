@@ -101,10 +101,10 @@ class ModelJacobianExplainer(_KeyedTransform):
             "angle_dims": action_models.angle_dims,
         }
         self.max_prediction_error = float(max_prediction_error)
-        # fail now, not at the first step
-        F.one_step_accuracy((torch.zeros(1, action_models.obs_dim), torch.zeros(1, 1)),
-                            (torch.zeros(1, action_models.obs_dim), torch.zeros(1, 1)),
-                            self.max_prediction_error, **self.error_kwargs)  # fmt: skip
+        if not self.max_prediction_error > 0 or self.max_prediction_error == float("inf"):
+            raise ValueError(f"max_prediction_error must be positive and finite, got {max_prediction_error!r}")
+        if (self.error_kwargs["state_scale"] <= 0).any() or not self.error_kwargs["reward_scale"] > 0:
+            raise ValueError(f"state_scale and reward_scale must be positive, got {state_scale!r}, {reward_scale!r}")
         self._init_keys()
 
     def _sync_keys(self) -> None:

@@ -55,6 +55,7 @@ def main(cfg: DictConfig) -> None:
         )
         T.write_metrics(state["metrics"], run_dir / "metrics.csv")
         if logger is not None:
+            logger.recording.set_time("env_step", sequence=state["env_steps"])
             logger.log_scalar("success_rate", success, step=episode, timeline="episode")
         bar.set_postfix(success=f"{success:.2f}")
 

@@ -331,13 +331,15 @@ def repair_recording(path: Path) -> None:
 
 
 def record_episode(logger: RerunLogger, learner, data: TensorDictBase, episode_index: int, start: int, arena) -> None:
-    """The explanation of the episode stored at ``data[start:]`` (targets from the latest replay)."""
+    """The explanation of the episode stored at ``data[start:]`` (targets from the latest replay);
+    ``start`` is also its first environment step in the run."""
     episode = data[start:]
     value, slope = learner.value_and_slope(episode["observation"], episode["action"])
     log_explanation(
         logger.recording,
         episode,
         index=episode_index,
+        first_step=start,
         to_world=arena.pose_from_local_view,
         position_jacobian=arena.position_jacobian,
         q_value=value,

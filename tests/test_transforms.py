@@ -149,8 +149,10 @@ def test_bad_input(theory, episodes):
         explainer(theory)(bad)
     with pytest.raises(ValueError, match="mode"):
         AccuracyWeighting("lob*")
-    with pytest.raises(ValueError, match="max_error"):
+    with pytest.raises(ValueError, match="max_prediction_error"):
         explainer(theory, max_prediction_error=-1.0)
+    with pytest.raises(ValueError, match="state_scale"):
+        explainer(theory, state_scale=torch.tensor([1.0, 0.0, 1.0, 1.0]))
     with pytest.raises(TypeError, match="ActionModels"):
         ModelJacobianExplainer(torch.nn.Linear(4, 4), max_prediction_error=1.0)
     with pytest.raises(ValueError, match="last dim 4"):
