@@ -21,10 +21,10 @@ gamma: 0.8                  # the paper's γ and λ
 lmbda: 0.7
 checkpoint_every: 5         # episodes
 resume: false
-run_dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
+run_dir: ${hydra:runtime.output_dir}   # a single run: outputs/train/<time>; a sweep job: its subdir
 progress: true
 hydra:
   run:
-    dir: ${run_dir}
+    dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false

@@ -1,0 +1,95 @@
+"""The paper's Fig. 4 from sweep run directories: plots, every run's curve, and a summary that
+checks the paper's four claims with numbers.
+
+    python recipes/train.py -m +sweep=fig4 && python recipes/train.py -m +sweep=fig4_inductive
+    python recipes/fig4.py sweep_dirs=[multirun/fig4]
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from recipes import fig4_report as R
+
+
+@hydra.main(config_path="config", config_name="fig4", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    runs = R.load_runs(cfg.sweep_dirs)
+    curves = {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in R.group(runs).items()}
+    out = Path(cfg.results_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    R.write_curves_csv(runs, out / "fig4_curves.csv")
+    learners = sorted({c[0] for c in curves})
+    sections = []
+    for learner in learners:
+        suffix = "" if learner == "local_quadratic" else "_mlp"
+        for weighting, tag, title in (("lob", "a", "with LOB*"), ("uniform", "b", "uniform slope weights")):
+            if any(c[0] == learner and c[1] == weighting for c in curves):
+                name = f"fig4{tag}.png" if not suffix else f"fig4{suffix}{'' if weighting == 'lob' else '_uniform'}.png"
+                R.plot_curves(curves, learner, weighting, out / name, f"EBNN ({learner}), {title}")
+        claims = R.check_claims(curves, R.read_theory_errors(Path(cfg.fig3c)), learner=learner)
+        sections.append(_section(learner, claims))
+    tuning = R.load_runs(cfg.tuning_dirs) if cfg.tuning_dirs else []
+    (out / "summary.md").write_text(_summary(sections, tuning, runs))
+    print((out / "summary.md").read_text())
+
+
+def _section(learner: str, claims: R.Claims) -> str:
+    lines = [
+        f"## {learner}",
+        "",
+        "| weighting | theory (examples/action) | seeds | episodes to 50% | episodes to 80% | area | final |",
+    ]
+    lines.append("|---|---|---|---|---|---|---|")
+    for r in claims.rows:
+        if r["learner"] != learner:
+            continue
+        e50, e80 = (R._fmt(r[k]) for k in ("episodes_to_50", "episodes_to_80"))
+        cells = (r["weighting"], r["theory_size"], r["seeds"], e50, e80, f"{r['area']:.3f}", f"{r['final']:.2f}")
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    headline = "n/a" if math.isnan(claims.headline) else f"{claims.headline:.2f}"
+    lines += [
+        "",
+        f"**Headline ratio** (episodes to 80%, inductive / EBNN with the most accurate theory): {headline}",
+        "",
+    ]
+    lines += [f"- {t}" for t in claims.text]
+    return "\n".join(lines)
+
+
+def _summary(sections: list[str], tuning: list[R.Run], runs: list[R.Run]) -> str:
+    head = [
+        "# Fig. 4: EBNN against purely inductive learning",
+        "",
+        f"{len(runs)} runs. Curves: IQM over seeds of each run's test success, window-averaged over 3",
+        "evaluation points; areas are the normalised area under that curve; 'episodes to x%' is the",
+        "first evaluated episode where it reaches x%. Statistics: rliable (Agarwal et al. 2021).",
+        "",
+    ]
+    body = "\n\n".join(sections)
+    if tuning:
+        rows = ["", "## Settings tried (validation starts, never the test starts)", "",
+                "| learner | weighting | inductive_neighbours | ridge | seed | mean success over the curve |",
+                "|---|---|---|---|---|---|"]  # fmt: skip
+        for r in sorted(
+            tuning,
+            key=lambda r: (
+                r.learner,
+                r.weighting,
+                r.settings["learner"].get("inductive_neighbours", 0),
+                r.settings["learner"].get("ridge", 0),
+            ),
+        ):
+            lr = r.settings["learner"]
+            cells = (r.learner, r.weighting, lr.get("inductive_neighbours", "-"), lr.get("ridge", "-"), r.seed)
+            rows.append("| " + " | ".join(map(str, cells)) + f" | {r.success.mean():.3f} |")
+        body += "\n".join(rows)
+    return "\n".join(head) + body + "\n"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,127 @@
+"""Fig. 4 aggregation on synthetic run directories with known curves, and a quick sweep end to end."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from recipes import fig4_report as R
+
+ROOT = Path(__file__).resolve().parents[1]
+EPISODES = np.arange(0, 101, 10)
+
+
+def write_run(folder: Path, *, learner="local_quadratic", weighting="lob", theory_size=8192, seed=0, success):
+    folder.mkdir(parents=True)
+    (folder / ".hydra").mkdir()
+    cfg = {"learner": {"name": learner}, "weighting": weighting, "theory_size": theory_size, "seed": seed}
+    (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with open(folder / "metrics.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["episode", "env_steps", "success_rate", "wall_time_s"])
+        for e, s in zip(EPISODES, success):
+            writer.writerow([e, 10 * e, s, 0.1 * e])
+
+
+def ramp(reach_at: float, top: float = 1.0) -> np.ndarray:
+    """Success rising linearly from 0 to ``top`` at episode ``reach_at``, then flat."""
+    return np.clip(EPISODES / reach_at, 0, 1) * top
+
+
+@pytest.fixture
+def synthetic(tmp_path):
+    # inductive reaches 100% at episode 100; EBNN faster the more accurate the theory; without
+    # LOB* the weak theory is worse than inductive
+    seeds = (0, 1, 2)
+    for seed in seeds:
+        write_run(tmp_path / f"none/{seed}", weighting="none", seed=seed, success=ramp(100))
+        for size, reach in ((5, 100), (80, 60), (8192, 20)):
+            write_run(tmp_path / f"lob/{size}/{seed}", theory_size=size, seed=seed, success=ramp(reach))
+        write_run(
+            tmp_path / f"uniform/5/{seed}", weighting="uniform", theory_size=5, seed=seed, success=ramp(100, top=0.5)
+        )
+        write_run(tmp_path / f"uniform/8192/{seed}", weighting="uniform", theory_size=8192, seed=seed, success=ramp(30))
+    return tmp_path
+
+
+def curves_of(folder, window=1):
+    runs = R.load_runs([folder])
+    return {cond: R.aggregate(members, window, reps=200) for cond, members in R.group(runs).items()}, runs
+
+
+def test_episodes_to_threshold_and_area(synthetic):
+    curves, runs = curves_of(synthetic)
+    assert len(runs) == 18
+    inductive = curves[("local_quadratic", "none", None)]
+    assert R.episodes_to(inductive, 0.5) == 50 and R.episodes_to(inductive, 0.8) == 80
+    best = curves[("local_quadratic", "lob", 8192)]
+    assert R.episodes_to(best, 0.8) == 20  # 16 rounded up to the next evaluation
+    assert math.isnan(R.episodes_to(curves[("local_quadratic", "uniform", 5)], 0.8))
+    assert R.area(inductive) == pytest.approx(0.5)
+    assert {c.seeds for c in curves.values()} == {3}
+
+
+def test_claims_give_the_known_answers(synthetic):
+    curves, _ = curves_of(synthetic)
+    errors = {5: 0.2, 80: 0.1, 8192: 0.01}
+    claims = R.check_claims(curves, errors)
+    assert claims.headline == pytest.approx(80 / 20)
+    verdicts = [t.split(":")[1].split(".")[0].strip() for t in claims.text]
+    assert verdicts == ["holds", "holds", "holds", "holds"]
+    # reversing the accuracy ordering breaks claim (2) and only it
+    reversed_claims = R.check_claims(curves, {5: 0.01, 80: 0.1, 8192: 0.2})
+    assert [t.split(":")[1].split(".")[0].strip() for t in reversed_claims.text][1] == "does not hold"
+
+
+def test_window_average():
+    np.testing.assert_allclose(R.window_average(np.array([0.0, 1.0, 0.0, 1.0]), 2), [0.0, 0.5, 0.5, 0.5])
+    np.testing.assert_allclose(R.window_average(np.array([0.2, 0.4]), 1), [0.2, 0.4])
+
+
+def test_mismatched_evaluation_grids_are_refused(synthetic):
+    runs = R.load_runs([synthetic])
+    runs[0].episodes = runs[0].episodes + 1
+    with pytest.raises(ValueError, match="different episodes"):
+        R.group(runs)
+
+
+def test_quick_sweep_end_to_end(tmp_path):
+    """Two theories, one seed, a few episodes: the joblib launcher, then the aggregation."""
+    theories, sweep = tmp_path / "theories", tmp_path / "multirun"
+    common = [
+        f"theory.dir={theories}", "theory.steps=200", "theory.held_out_per_action=100", "episodes=4",
+        "evaluation.eval_every=2", "evaluation.test_starts=10", "seed=0", "hydra.launcher.n_jobs=2",
+    ]  # fmt: skip
+    env = dict(os.environ, MUJOCO_GL="disable")
+    train = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m"]
+    for overrides in (
+        ["+sweep=fig4", "theory_size=5,80", "weighting=lob,uniform", f"hydra.sweep.dir={sweep}/grid"],
+        ["+sweep=fig4_inductive", "theory_size=80", f"hydra.sweep.dir={sweep}/inductive"],
+    ):
+        out = subprocess.run(
+            [*train, *overrides, *common], env=env, cwd=ROOT, capture_output=True, text=True, timeout=300
+        )
+        assert out.returncode == 0, out.stderr[-3000:]
+    fig3c = tmp_path / "fig3c.csv"
+    fig3c.write_text("examples_per_action,state_error,reward_error\n5,0.02,0.15\n80,0.007,0.12\n")
+    results = tmp_path / "results"
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
+         f"fig3c={fig3c}", "reps=100", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
+        env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    for name in ("fig4a.png", "fig4b.png", "fig4_curves.csv", "summary.md"):
+        assert (results / name).stat().st_size > 0
+    summary = (results / "summary.md").read_text()
+    assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
+    with open(results / "fig4_curves.csv") as f:
+        assert len(list(csv.DictReader(f))) == 5 * 3  # five runs, three evaluations each
