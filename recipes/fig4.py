@@ -34,7 +34,7 @@ def main(cfg: DictConfig) -> None:
         claims = R.check_claims(curves, R.read_theory_errors(Path(cfg.fig3c)), learner=learner)
         sections.append(_section(learner, claims))
     tuning = R.load_runs(cfg.tuning_dirs) if cfg.tuning_dirs else []
-    (out / "summary.md").write_text(_summary(sections, tuning, runs))
+    (out / "summary.md").write_text(_summary(sections, tuning, runs, list(cfg.get("notes", []))))
     print((out / "summary.md").read_text())
 
 
@@ -61,16 +61,19 @@ def _section(learner: str, claims: R.Claims) -> str:
     return "\n".join(lines)
 
 
-def _summary(sections: list[str], tuning: list[R.Run], runs: list[R.Run]) -> str:
+def _summary(sections: list[str], tuning: list[R.Run], runs: list[R.Run], notes: list[str]) -> str:
     head = [
         "# Fig. 4: EBNN against purely inductive learning",
         "",
         f"{len(runs)} runs. Curves: IQM over seeds of each run's test success, window-averaged over 3",
-        "evaluation points; areas are the normalised area under that curve; 'episodes to x%' is the",
+        "evaluation points (centred); areas are the normalised area under that curve; 'episodes to x%' is the",
         "first evaluated episode where it reaches x%. Statistics: rliable (Agarwal et al. 2021).",
+        "",
         "",
     ]
     body = "\n\n".join(sections)
+    if notes:
+        body += "\n\n## Fairness\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     if tuning:
         rows = ["", "## Settings tried (validation starts, never the test starts)", "",
                 "| learner | weighting | inductive_neighbours | ridge | seed | mean success over the curve |",

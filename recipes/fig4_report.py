@@ -64,20 +64,32 @@ def load_runs(sweep_dirs) -> list[Run]:
 
 
 def window_average(curve: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average over ``window`` evaluation points (shorter at the start)."""
+    """Centred moving average over ``window`` evaluation points, truncated at the ends.
+
+    Centred, not trailing: a trailing window lags a fast-rising curve and so would penalise the
+    faster learner in 'episodes to x%'.
+    """
     if window <= 1:
         return curve.astype(float)
-    cumsum = np.cumsum(np.insert(curve.astype(float), 0, 0.0))
-    out = np.empty(len(curve))
-    for i in range(len(curve)):
-        lo = max(0, i + 1 - window)
-        out[i] = (cumsum[i + 1] - cumsum[lo]) / (i + 1 - lo)
-    return out
+    half = window // 2
+    values = curve.astype(float)
+    return np.array([values[max(0, i - half) : i + half + 1].mean() for i in range(len(values))])
 
 
 def group(runs: list[Run]) -> dict[tuple, list[Run]]:
+    """Runs by condition. The inductive learner ignores its theory, so a sweep that ran it with
+    several theories ran the same seeds more than once: one run per seed is kept (the largest
+    theory's), lest duplicates pass for more seeds."""
     groups = defaultdict(list)
+    inductive = {}
     for run in runs:
+        if run.weighting == "none":
+            key = (run.learner, run.seed)
+            if key not in inductive or run.theory_size > inductive[key].theory_size:
+                inductive[key] = run
+        else:
+            groups[run.condition].append(run)
+    for run in inductive.values():
         groups[run.condition].append(run)
     for condition, members in groups.items():
         grid = members[0].episodes

@@ -82,7 +82,7 @@ def test_claims_give_the_known_answers(synthetic):
 
 
 def test_window_average():
-    np.testing.assert_allclose(R.window_average(np.array([0.0, 1.0, 0.0, 1.0]), 2), [0.0, 0.5, 0.5, 0.5])
+    np.testing.assert_allclose(R.window_average(np.array([0.0, 1.0, 0.0, 1.0]), 3), [0.5, 1 / 3, 2 / 3, 0.5])
     np.testing.assert_allclose(R.window_average(np.array([0.2, 0.4]), 1), [0.2, 0.4])
 
 
@@ -125,3 +125,11 @@ def test_quick_sweep_end_to_end(tmp_path):
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
     with open(results / "fig4_curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 5 * 3  # five runs, three evaluations each
+
+
+def test_inductive_runs_repeated_per_theory_count_once(synthetic, tmp_path):
+    for seed in (0, 1, 2):
+        write_run(tmp_path / f"none_again/{seed}", weighting="none", theory_size=5, seed=seed, success=ramp(50))
+    groups = R.group(R.load_runs([synthetic]))
+    members = groups[("local_quadratic", "none", None)]
+    assert len(members) == 3 and {m.theory_size for m in members} == {8192}

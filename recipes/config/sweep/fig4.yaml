@@ -25,5 +25,5 @@ hydra:
       theory_size: 5,13,32,80,202,510,1286,3243,8192
       weighting: lob,uniform
       seed: 0,1,2
-  launcher:
-    n_jobs: 2
+# joblib's default n_jobs=-1 uses every core; other launchers take their own settings
+# (hydra.launcher.ray.init.address=auto for a Ray cluster; partition etc. for submitit_slurm).
