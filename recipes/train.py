@@ -12,6 +12,7 @@ starts goes to ``<run_dir>/metrics.csv``; every episode's explanation goes to ``
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import hydra
@@ -45,11 +46,11 @@ def main(cfg: DictConfig) -> None:
     elif checkpoint.exists():
         raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")
     logger = T.open_recording(run_dir, arena) if cfg.logging.rerun else None
-    start_time = T.now() - state["wall_time_s"]
+    start_time = time.perf_counter() - state["wall_time_s"]
 
     def evaluate(episode: int) -> None:
         success = evaluator.success_rate(learner.action_values)
-        wall = round(T.now() - start_time, 3)
+        wall = round(time.perf_counter() - start_time, 3)
         state["metrics"].append(
             {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
         )
@@ -94,7 +95,7 @@ def _arena(task: dict) -> dict:
 
 
 def _checkpoint(path, state, learner, rb, egreedy, env, start_time, logger) -> None:
-    state["wall_time_s"] = T.now() - start_time
+    state["wall_time_s"] = time.perf_counter() - start_time
     if logger is not None:
         logger.flush()
     replay = rb[: len(rb)]  # the stored episodes only, not the buffer's whole preallocated storage

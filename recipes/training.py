@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -352,7 +351,3 @@ def make_env_and_theory(cfg: DictConfig):
     env = make_env(seed=cfg.seed, **task)
     theory = load_theory(cfg.theory, cfg.theory_size, task, progress=cfg.progress)
     return task, env, theory
-
-
-def now() -> float:
-    return time.perf_counter()
