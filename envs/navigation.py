@@ -240,9 +240,6 @@ class Physics(mujoco.Physics):
         self.data.qvel[:] = 0.0
         self.data.ctrl[:] = pose
 
-    def goal_distance(self, arena: Arena) -> float:
-        return float(arena.local_view(self.agent_pose())[0])
-
     def touched(self) -> str | None:
         """Name of the wall or obstacle the agent touched during the last step, if any."""
         return getattr(self, "_touched", None)
