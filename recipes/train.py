@@ -64,13 +64,8 @@ def main(cfg: DictConfig) -> None:
     if state["episode"] == 0:
         evaluate(0)
     for episode in range(state["episode"] + 1, cfg.episodes + 1):
-        batch = T.collect_episode(env, policy, step_limit)
-        batch["collector", "traj_ids"] = torch.full_like(batch["collector", "traj_ids"], episode)
-        first = len(rb)
-        rb.extend(batch)  # explained (E1-E3) as it is written
-        data = learner.replay(rb, cfg.replay.sweeps)
-        egreedy.step()
-        state["episode"], state["env_steps"] = episode, state["env_steps"] + batch.numel()
+        data, first, steps = T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
+        state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if logger is not None and episode % cfg.logging.explanation_every == 0:
             T.record_episode(logger, learner, data, episode, first, arena)
         if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:

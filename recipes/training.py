@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -233,6 +234,32 @@ def collect_episode(env, policy, step_limit: int) -> TensorDictBase:
         return next(iter(collector))
     finally:
         collector.shutdown(close_env=False)
+
+
+def train_episode(env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None):
+    """One episode of training: collect it, store it (explained as it is written), replay, and
+    anneal ε. Returns ``(data, first, steps)``: all stored transitions after the replay (with
+    their latest targets), the index of this episode's first one, and its length. ``seconds``,
+    a ``Counter``, accumulates the time of each phase (collect, explain, replay) when given."""
+    clock = time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        if seconds is not None:
+            now = time.perf_counter()
+            seconds[name] += now - clock
+            clock = now
+
+    batch = collect_episode(env, policy, step_limit)
+    batch["collector", "traj_ids"] = torch.full_like(batch["collector", "traj_ids"], episode)
+    lap("collect")
+    first = len(rb)
+    rb.extend(batch)  # explained (E1-E3) as it is written
+    lap("explain")
+    data = learner.replay(rb, sweeps)
+    egreedy.step()
+    lap("replay")
+    return data, first, batch.numel()
 
 
 # ------------------------------------------------------------------------------- evaluation

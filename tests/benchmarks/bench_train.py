@@ -36,19 +36,11 @@ def run(cfg, episodes: int) -> dict[str, float]:
     step_limit = navigation.task_config(**task)["step_limit"]
     seconds = collections.Counter()
     for episode in range(1, episodes + 1):
-        t0 = time.perf_counter()
-        batch = T.collect_episode(env, policy, step_limit)
-        batch["collector", "traj_ids"] = torch.full_like(batch["collector", "traj_ids"], episode)
-        t1 = time.perf_counter()
-        rb.extend(batch)
-        t2 = time.perf_counter()
-        learner.replay(rb, cfg.replay.sweeps)
-        egreedy.step()
-        t3 = time.perf_counter()
+        T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds)
+        start = time.perf_counter()
         if episode % cfg.evaluation.eval_every == 0:
             evaluator.success_rate(learner.action_values)
-        t4 = time.perf_counter()
-        seconds.update(collect=t1 - t0, explain=t2 - t1, replay=t3 - t2, evaluate=t4 - t3)
+        seconds["evaluate"] += time.perf_counter() - start
     return {k: v / episodes for k, v in seconds.items()}
 
 
