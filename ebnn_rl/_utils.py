@@ -1,6 +1,13 @@
-"""Small helpers shared by the TorchRL wrappers."""
+"""Small helpers shared by the TorchRL wrappers (and the recipes' one way of writing a file)."""
 
 from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO
 
 import torch
 from tensordict import TensorDictBase
@@ -13,3 +20,27 @@ def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.
     if value is None:
         raise KeyError(f"{type(owner).__name__} needs {key!r} in the input tensordict")
     return value
+
+
+@contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Iterator[IO]:
+    """Writes ``path`` whole or not at all: yields a temporary file beside it, and when the block
+    ends without error flushes it to disk and renames it to ``path`` (one atomic step). A kill
+    or an exception leaves the previous ``path`` untouched and no temporary file behind.
+
+        with atomic_write(run_dir / "metrics.csv", newline="") as f: csv.writer(f).writerows(rows)
+        with atomic_write(path, "wb") as f: torch.save(state, f)
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode, **open_kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

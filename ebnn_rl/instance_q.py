@@ -8,8 +8,11 @@ query point, fitting both target values and target slopes."
 from __future__ import annotations
 
 import itertools
+import math
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
@@ -18,7 +21,7 @@ from ebnn_rl.functional import _check_finite, wrap_angle
 from ebnn_rl.models import action_index
 
 _FIELDS = ("states", "actions", "values", "slopes", "weights")
-_CDIST_BUDGET = 2**20  # distances held at once by one neighbour search (4 MiB of float32: cache-sized)
+_FIT_CHUNK = 256  # queries per batched solve: their normal equations stay in cache
 
 
 class LocalQuadraticQ(nn.Module):
@@ -102,16 +105,22 @@ class LocalQuadraticQ(nn.Module):
         self.register_buffer("_pair_j", torch.tensor([j for j, _ in pairs]), persistent=False)
         self.register_buffer("_pair_k", torch.tensor([k for _, k in pairs]), persistent=False)
         self.register_buffer("_pair_coef", torch.tensor([0.5 if j == k else 1.0 for j, k in pairs]), persistent=False)
+        P = 1 + obs_dim + len(pairs)
+        penalty = [torch.full((1,), 1e-9), torch.full((obs_dim,), linear_ridge), torch.full((P - 1 - obs_dim,), ridge)]
+        self.register_buffer("_ridge", torch.cat(penalty).double(), persistent=False)  # on (c, b, H)
+        for name in _FIELDS:  # the memory: buffers, so .to() moves it and state_dict() saves it
+            self.register_buffer(name, None)
         self.clear()
 
     # -------------------------------------------------------------------------------- memory
 
     def clear(self) -> None:
-        """Forgets every instance."""
-        d = self.obs_dim
-        self.states, self.slopes = torch.zeros(0, d), torch.zeros(0, d)
-        self.actions, self.values, self.weights = torch.zeros(0, dtype=torch.long), torch.zeros(0), torch.zeros(0)
-        self._index = None
+        """Forgets every instance (the memory stays on the module's device)."""
+        device, d = self.feature_scale.device, self.obs_dim
+        self.states, self.slopes = torch.zeros(0, d, device=device), torch.zeros(0, d, device=device)
+        self.actions = torch.zeros(0, dtype=torch.long, device=device)
+        self.values, self.weights = torch.zeros(0, device=device), torch.zeros(0, device=device)
+        self._trees = None
 
     def __len__(self) -> int:
         return len(self.states)
@@ -128,18 +137,19 @@ class LocalQuadraticQ(nn.Module):
             raise ValueError(f"observation must have last dim {self.obs_dim}, got {tuple(observation.shape)}")
         index = action_index(action, self.num_actions, lead).reshape(-1)
         values, slopes, weights = self._check_targets(value_target, slope_target, slope_weight, lead)
-        obs = observation.detach().float().reshape(-1, self.obs_dim)
+        obs = observation.detach().to(self.states).reshape(-1, self.obs_dim)
         _check_finite(observation=obs)
         self.states = torch.cat([self.states, obs])
-        self.actions = torch.cat([self.actions, index])
+        self.actions = torch.cat([self.actions, index.to(self.actions.device)])
         self.values = torch.cat([self.values, values])
         self.slopes = torch.cat([self.slopes, slopes])
         self.weights = torch.cat([self.weights, weights])
-        self._index = None
+        self._trees = None
 
     def set_targets(self, value_target, slope_target, slope_weight) -> None:
         """Overwrites the targets of all stored instances at once, in the order they were added
-        (experience replay re-targets them after every episode)."""
+        (experience replay re-targets them after every episode). The states do not change, so
+        the neighbour index is kept."""
         self.values, self.slopes, self.weights = self._check_targets(
             value_target, slope_target, slope_weight, torch.Size([len(self)])
         )
@@ -153,19 +163,20 @@ class LocalQuadraticQ(nn.Module):
         _check_finite(**got)
         if (slope_weight < 0).any():
             raise ValueError("slope_weight must be non-negative")
+        like = self.states
         return (
-            value_target.detach().float().reshape(-1),
-            slope_target.detach().float().reshape(-1, self.obs_dim),
-            slope_weight.detach().float().reshape(-1),
+            value_target.detach().to(like).reshape(-1),
+            slope_target.detach().to(like).reshape(-1, self.obs_dim),
+            slope_weight.detach().to(like).reshape(-1),
         )
 
-    def get_extra_state(self) -> dict:
-        return {name: getattr(self, name) for name in _FIELDS}
-
-    def set_extra_state(self, state: dict) -> None:
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # the memory's size is data, not architecture: take the saved instances whatever their number
         for name in _FIELDS:
-            setattr(self, name, state[name])
-        self._index = None
+            if prefix + name in state_dict:
+                setattr(self, name, torch.empty_like(state_dict[prefix + name], device=self.feature_scale.device))
+        self._trees = None
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ---------------------------------------------------------------------------- evaluation
 
@@ -176,88 +187,143 @@ class LocalQuadraticQ(nn.Module):
     @torch.no_grad()
     def evaluate(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Action values ``Q(x, ·)`` ``[*B, A]`` and their state gradients ``[*B, A, d]`` (the fits'
-        own ``b``), for every action; all local fits are solved as one batched linear solve."""
+        own ``b``), for every action; the local fits are solved as batched linear solves. An
+        empty batch ``[0, d]`` gives ``[0, A]`` and ``[0, A, d]``."""
         if observation.shape[-1:] != (self.obs_dim,):
             raise ValueError(f"observation must have last dim {self.obs_dim}, got {tuple(observation.shape)}")
-        _check_finite(observation=observation)
+        if observation.device != self.states.device:
+            raise ValueError(f"observation is on {observation.device}, the memory on {self.states.device}")
         lead, dtype = observation.shape[:-1], observation.dtype
-        query = observation.detach().float().reshape(-1, self.obs_dim)
-        if len(self) == 0:  # nothing stored: every value and gradient is 0
-            value, grad = (
-                query.new_zeros(len(query), self.num_actions),
-                query.new_zeros(len(query), self.num_actions, self.obs_dim),
-            )
-        else:
-            value, grad = self._fit(query, self._neighbours(query))  # neighbours [N, A, k], -1 where none
+        query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
+        value = query.new_zeros(len(query), self.num_actions)  # an empty memory: every value and gradient is 0
+        grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
+        coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
+        if len(self) and len(query):
+            neighbours = self._neighbours(coords)  # [N, A, k], -1 where an action has fewer instances
+            for start in range(0, len(query), _FIT_CHUNK):  # chunks keep the normal equations in cache
+                rows = slice(start, start + _FIT_CHUNK)
+                value[rows], grad[rows] = self._fit(query[rows], neighbours[rows])
         return value.reshape(*lead, self.num_actions).to(dtype), grad.reshape(*lead, self.num_actions, -1).to(dtype)
 
-    def _embed(self, x: torch.Tensor) -> torch.Tensor:
-        """Search features: scaled entries, angles as scaled (cos, sin) (chord ≈ arc)."""
-        scaled = x / self.feature_scale
-        if not self.angle_dims:
-            return scaled
+    # ----------------------------------------------------------------------------- neighbours
+
+    def _search_coordinates(self, x: torch.Tensor) -> np.ndarray:
+        """The metric's coordinates ``x / σ``, angles shifted into ``[0, 2π/σ)``: with the KD-tree's
+        periodic ``boxsize`` the distance is ``‖wrap(x_i − x) / σ‖``, the fit's own ``‖δ_i‖``."""
+        coords = (x.detach().cpu().double() / self.feature_scale.cpu().double()).numpy()
+        if not np.isfinite(coords).all():
+            raise ValueError("observation has NaN or inf entries")
+        box = self._boxsize()
+        if self.angle_dims:
+            dims = list(self.angle_dims)
+            period = box[dims]
+            shifted = np.mod(coords[:, dims] + period / 2, period)
+            coords[:, dims] = np.where(shifted >= period, 0.0, shifted)  # mod may round up to the period
+        return coords
+
+    def _boxsize(self) -> np.ndarray:
+        """KD-tree periods: ``2π / σ_j`` for angles, 0 (not periodic) for the rest."""
+        box = np.zeros(self.obs_dim)
         dims = list(self.angle_dims)
-        r = 1.0 / self.feature_scale[dims]
-        flat = scaled[:, ~self.is_angle]
-        return torch.cat([flat, r * x[:, dims].cos(), r * x[:, dims].sin()], dim=-1)
+        box[dims] = 2 * math.pi / self.feature_scale.cpu().double().numpy()[dims]
+        return box
 
-    def _per_action(self):
-        if self._index is None:
-            embedded = self._embed(self.states) if len(self) else self.states
-            self._index = [
-                (idx, embedded[idx])
-                for idx in (torch.nonzero(self.actions == a).squeeze(-1) for a in range(self.num_actions))
-            ]
-        return self._index
+    def _index(self) -> list:
+        """Per action: the instances' positions in memory and a KD-tree of their coordinates
+        (``scipy.spatial.cKDTree``), built when first needed after the memory changed."""
+        if self._trees is None:
+            coords, actions = self._search_coordinates(self.states), self.actions.cpu().numpy()
+            self._trees = []
+            for a in range(self.num_actions):
+                idx = np.flatnonzero(actions == a)
+                tree = cKDTree(coords[idx], boxsize=self._boxsize()) if len(idx) else None
+                self._trees.append((idx, tree))
+        return self._trees
 
-    def _neighbours(self, query: torch.Tensor) -> torch.Tensor:
+    def _neighbours(self, coords: np.ndarray) -> torch.Tensor:
+        """The ``k = inductive_neighbours`` nearest instances of every action to the queries at
+        :meth:`_search_coordinates` ``coords [N, d]``, nearest first, as memory positions
+        ``[N, A, k]`` (-1 where an action has fewer than ``k``); exact."""
         k = self.inductive_neighbours
-        out = torch.full((len(query), self.num_actions, k), -1, dtype=torch.long)
-        q = self._embed(query)
-        for a, (idx, points) in enumerate(self._per_action()):  # a loop over the A actions only
-            n = len(idx)
-            if n == 0:
+        out = np.full((len(coords), self.num_actions, k), -1, dtype=np.int64)
+        workers = max(1, torch.get_num_threads()) if len(coords) >= 512 else 1  # threads only pay off for many queries
+        for a, (idx, tree) in enumerate(self._index()):  # a loop over the A actions only
+            if tree is None:
                 continue
-            kk = min(k, n)
-            rows = max(1, _CDIST_BUDGET // n)
-            for start in range(0, len(q), rows):  # chunks bound the distance matrix
-                dist = torch.cdist(q[start : start + rows], points)
-                nearest = dist.topk(kk, dim=-1, largest=False).indices
-                out[start : start + rows, a, :kk] = idx[nearest]
+            kk = min(k, len(idx))
+            _, nearest = tree.query(coords, k=kk, workers=workers)
+            out[:, a, :kk] = idx[nearest.reshape(len(coords), kk)]
+        return torch.from_numpy(out).to(self.states.device)
+
+    def _brute_force_neighbours(self, query: torch.Tensor) -> torch.Tensor:
+        """:meth:`_neighbours` by computing every distance (the reference for tests and benchmarks)."""
+        k = self.inductive_neighbours
+        out = torch.full((len(query), self.num_actions, k), -1, dtype=torch.long, device=query.device)
+        for a in range(self.num_actions):
+            idx = torch.nonzero(self.actions == a).squeeze(-1)
+            if not len(idx):
+                continue
+            points = self.states[idx]
+            rows = max(1, 2**20 // len(idx))  # chunks bound the [rows, n, d] differences
+            for start in range(0, len(query), rows):
+                delta = points[None] - query[start : start + rows, None]
+                delta = torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale
+                nearest = delta.square().sum(-1).topk(min(k, len(idx)), dim=-1, largest=False).indices
+                out[start : start + rows, a, : nearest.shape[-1]] = idx[nearest]
         return out
 
+    # ------------------------------------------------------------------------------ local fits
+
+    def _fit_all(self, query: torch.Tensor, neighbours: torch.Tensor):
+        """:meth:`_fit` in chunks of queries, which keep each batch of normal equations in cache."""
+        value = query.new_empty(len(query), self.num_actions)
+        grad = query.new_empty(len(query), self.num_actions, self.obs_dim)
+        for start in range(0, len(query), _FIT_CHUNK):
+            rows = slice(start, start + _FIT_CHUNK)
+            value[rows], grad[rows] = self._fit(query[rows], neighbours[rows])
+        return value, grad
+
     def _fit(self, query: torch.Tensor, neighbours: torch.Tensor):
+        """Solves the local fits of ``query [N, d]`` on ``neighbours [N, A, k]``: ``(c [N, A], b / σ [N, A, d])``.
+
+        The normal equations ``(Φᵀ K_v Φ + Σ_i s_i D_iᵀ D_i + R) θ = Φᵀ K_v y + Σ_i s_i D_iᵀ g_i``
+        are formed directly: ``Φ`` the value rows ``φ(δ_i)``, ``D_i = ∂φ/∂δ (δ_i) = [0 | I | Q_i]``
+        the slope rows of each of the ``l`` nearest (``Q_i`` the quadratic features' derivatives),
+        ``K_v`` and ``s_i`` the value and slope row weights. In float64: the quadratic features
+        of spread-out neighbours are ill-conditioned.
+        """
         d, near = self.obs_dim, self.neighbours
         valid = neighbours >= 0  # [N, A, k]
         safe = neighbours.clamp_min(0)
         delta = self.states[safe] - query[:, None, None, :]
-        delta = torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale  # [N, A, k, d]
-        y = self.values[safe]  # [N, A, k]
-        g = self.slopes[safe] * self.feature_scale  # slopes in scaled coordinates
-        w = self.weights[safe].clamp(0, 1) * valid
-        kernel = 1.0 / (delta.square().sum(-1) + self.epsilon)  # κ_i: the nearest instance counts most
-        kernel = kernel * valid / (kernel * valid).sum(-1, keepdim=True).clamp_min(1e-30)
-        # per-row weights: values of the l nearest with weight 1, of the others with 1 − w̄
+        delta = (torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale).double()  # [N,A,k,d]
+        y = self.values[safe].double()  # [N, A, k]
+        g = (self.slopes[safe[..., :near]] * self.feature_scale).double()  # slopes in scaled coordinates
+        w = (self.weights[safe].clamp(0, 1) * valid).double()
+        valid = valid.double()
+        kernel = (delta.square().sum(-1) + self.epsilon).reciprocal() * valid  # κ_i: the nearest count most
+        kernel = kernel / kernel.sum(-1, keepdim=True).clamp_min(1e-30)
+        # values of the l nearest with weight 1, of the others with 1 − w̄; slopes of the l nearest with w_i
         trust = (w[..., :near].sum(-1, keepdim=True) / valid[..., :near].sum(-1, keepdim=True).clamp_min(1)).clamp(0, 1)
-        value_w = torch.cat([torch.ones_like(w[..., :near]), (1 - trust).expand_as(w[..., near:])], dim=-1) * kernel
-        slope_w = torch.cat([w[..., :near], torch.zeros_like(w[..., near:])], dim=-1) * kernel
-        # Weighted least squares as a stack of rows: the k value rows, then d slope rows for each
-        # of the l nearest (the others carry no slope); normal equations in float64, since the
-        # quadratic features of spread-out neighbours are ill-conditioned.
-        delta = delta.double()
-        phi, dphi = self._features(delta), self._feature_slopes(delta[..., :near, :])  # [N,A,k,P], [N,A,l,d,P]
-        sv, ss = value_w.double().sqrt().unsqueeze(-1), slope_w[..., :near].double().sqrt()[..., None, None]
-        rows = torch.cat([phi * sv, (dphi * ss).flatten(-3, -2)], dim=-2)
-        targets = torch.cat(
-            [y.double() * sv.squeeze(-1), (g[..., :near, :].double() * ss.squeeze(-1)).flatten(-2)], dim=-1
-        )
-        M = rows.transpose(-1, -2) @ rows  # [N, A, P, P]
-        rhs = (rows.transpose(-1, -2) @ targets.unsqueeze(-1)).squeeze(-1)
-        P = phi.shape[-1]
-        ridge = [torch.full((1,), 1e-9), torch.full((d,), self.linear_ridge), torch.full((P - 1 - d,), self.ridge)]
-        M = M + torch.diag(torch.cat(ridge).double())
-        theta = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1).float()  # [N, A, P]
-        return theta[..., 0], theta[..., 1 : 1 + d] / self.feature_scale
+        value_w = torch.cat([kernel[..., :near], kernel[..., near:] * (1 - trust)], dim=-1)
+        slope_w = w[..., :near] * kernel[..., :near]  # [N, A, l]
+        phi = self._features(delta)  # [N, A, k, P]
+        weighted = phi * value_w.unsqueeze(-1)
+        M = weighted.mT @ phi  # [N, A, P, P]
+        rhs = (weighted.mT @ y.unsqueeze(-1)).squeeze(-1)  # [N, A, P]
+        Q = self._feature_slopes(delta[..., :near, :])  # [N, A, l, d, P - 1 - d]
+        sQ = Q * slope_w[..., None, None]
+        lin, quad = slice(1, 1 + d), slice(1 + d, None)
+        M[..., lin, lin] += slope_w.sum(-1)[..., None, None] * torch.eye(d, dtype=M.dtype, device=M.device)
+        cross = sQ.sum(-3)  # Σ_i s_i Q_i [N, A, d, P - 1 - d]
+        M[..., lin, quad] += cross
+        M[..., quad, lin] += cross.mT
+        M[..., quad, quad] += torch.einsum("...lmp,...lmq->...pq", sQ, Q)
+        rhs[..., lin] += (g * slope_w.unsqueeze(-1)).sum(-2)
+        rhs[..., quad] += torch.einsum("...lmp,...lm->...p", sQ, g)
+        M.diagonal(dim1=-2, dim2=-1).add_(self._ridge)
+        theta = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))[0].squeeze(-1).to(self.states.dtype)  # [N, A, P]
+        return theta[..., 0], theta[..., lin] / self.feature_scale
 
     def _features(self, delta: torch.Tensor) -> torch.Tensor:
         """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]``: ``q(δ) = θ·φ(δ)``."""
@@ -265,13 +331,10 @@ class LocalQuadraticQ(nn.Module):
         return torch.cat([torch.ones_like(delta[..., :1]), delta, quad], dim=-1)
 
     def _feature_slopes(self, delta: torch.Tensor) -> torch.Tensor:
-        """``∂φ/∂δ_m`` ``[..., d, P]``: ``∇q(δ) = (∂φ/∂δ) θ``."""
-        d = self.obs_dim
-        J, K, coef = self._pair_j, self._pair_k, self._pair_coef
-        m = torch.arange(d, device=delta.device).unsqueeze(-1)
-        dquad = coef * ((J == m) * delta[..., None, K] + (K == m) * delta[..., None, J])  # [..., d, Q]
-        eye = torch.eye(d, dtype=delta.dtype, device=delta.device).expand(*delta.shape[:-1], d, d)
-        return torch.cat([torch.zeros_like(delta[..., None]), eye, dquad], dim=-1)
+        """``Q = ∂φ_quad/∂δ_m`` ``[..., d, P - 1 - d]``, the quadratic block of ``∂φ/∂δ = [0 | I | Q]``."""
+        J, K, coef = self._pair_j, self._pair_k, self._pair_coef.to(delta.dtype)
+        m = torch.arange(self.obs_dim, device=delta.device).unsqueeze(-1)
+        return coef * ((J == m) * delta[..., None, K] + (K == m) * delta[..., None, J])
 
     # ------------------------------------------------------------------------------ adapters
 

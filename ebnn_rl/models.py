@@ -10,13 +10,13 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from ebnn_rl._utils import atomic_write
 from ebnn_rl.functional import wrap_angle
 
 _FORMAT = "ebnn_rl.ActionModels"
@@ -105,59 +105,59 @@ class ActionModels(nn.Module):
         cos = torch.where(self.angle_mask, observation.cos(), observation)
         return torch.cat([cos, observation[..., self.angle_dims].sin()], dim=-1)
 
-    def _layers(self):
-        """Every layer as one matrix over all actions, ``[in, A * out]``, its per-action form
-        ``[A, in, out]`` and bias ``[A, out]``; the input normaliser is folded into layer 1."""
+    def _layers(self, denormalise: bool = False):
+        """Every layer's per-action weights ``[A, in, out]`` and biases ``[A, out]``; the input
+        normaliser is folded into layer 1 and, with ``denormalise``, the output normaliser into
+        the last."""
         w0 = self.weights[0] / self.in_std.unsqueeze(-1)
         b0 = self.biases[0] - torch.einsum("ai,aio->ao", self.in_mean, w0)
-        return [
-            (w.permute(1, 0, 2).reshape(w.shape[1], -1), w, b)
-            for w, b in zip([w0, *self.weights[1:]], [b0, *self.biases[1:]])
-        ]
+        weights, biases = [w0, *self.weights[1:]], [b0, *self.biases[1:]]
+        if denormalise:
+            weights[-1] = weights[-1] * self.out_std.unsqueeze(1)
+            biases[-1] = biases[-1] * self.out_std + self.out_mean
+        return list(zip(weights, biases))
 
-    def _propagate(self, observation: torch.Tensor, index: torch.Tensor, tangents: bool = False):
+    def _propagate(self, observation: torch.Tensor, index: torch.Tensor, tangents: bool = False, denormalise=False):
         """Forward pass of ``observation [N, d]`` through action ``index [N]``'s network, in
         forward mode when ``tangents``: the ``d`` directional derivatives ``∂/∂s_j`` are carried
         beside the values. A linear layer maps them without its bias; ``tanh`` multiplies them
-        by ``1 − h²``. Each layer is one matrix product over all actions followed by selecting
-        each sample's action block: no loop over samples or actions. The first layer's
-        tangents come from the encoding's sparse derivative (``∂x_j/∂s_j = 1`` for a distance,
-        ``∂cos θ/∂θ = −sin θ`` and ``∂sin θ/∂θ = cos θ`` for an angle) and each sample's own
-        first-layer weights. Returns normalised outputs ``[N, d + 1]`` and, with
+        by ``1 − h²``. The samples are grouped by action (one stable sort), so each action's
+        network is a few dense matrix products over its own samples: a loop over the ``A``
+        actions, none over samples, and no work spent on the other actions' weights. The first
+        layer's tangents come from the encoding's sparse derivative (``∂x_j/∂s_j = 1`` for a
+        distance, ``∂cos θ/∂θ = −sin θ`` and ``∂sin θ/∂θ = cos θ`` for an angle). Returns
+        outputs ``[N, d + 1]`` (normalised, or in raw units with ``denormalise``) and, with
         ``tangents``, their derivatives ``[N, d, d + 1]`` (row ``j``: ``∂/∂s_j``), else ``None``.
         """
         n, d = observation.shape
-        layers = self._layers()
-        value, tangent = self.encode(observation), None
-        for i, (w_all, w, b) in enumerate(layers):
-            out_dim = b.shape[-1]
-            value = self._select_action(value @ w_all, index, 1, out_dim).squeeze(1) + b[index]
-            if tangent is not None:
-                tangent = self._select_action(tangent.reshape(n * d, -1) @ w_all, index, d, out_dim)
-            elif tangents:  # first layer
-                own = w[index]  # [N, in, H]
-                slope = torch.where(self.angle_mask, -observation.sin(), torch.ones_like(observation))
-                tangent = slope.unsqueeze(-1) * own[:, :d]
-                if self.angle_dims:
-                    dims = list(self.angle_dims)
-                    tangent[:, dims] += observation[:, dims].cos().unsqueeze(-1) * own[:, d:]
-            if i < len(layers) - 1:
-                value = torch.tanh(value)
+        order = torch.argsort(index, stable=True)
+        counts = torch.bincount(index, minlength=self.num_actions).tolist()
+        layers = self._layers(denormalise)
+        values, slopes = [], []
+        if tangents:  # ∂(encoding)/∂s_j: the cosine's row (or the distance's) and the sine's row
+            w0 = layers[0][0]
+            sine_rows = torch.zeros_like(w0[:, :d])
+            sine_rows[:, list(self.angle_dims)] = w0[:, d:]
+        for a, obs in enumerate(observation[order].split(counts)):
+            value, tangent = self.encode(obs), None
+            for i, (w, b) in enumerate(layers):
                 if tangent is not None:
-                    tangent = tangent * (1 - value.square()).unsqueeze(1)
-        return value, tangent
-
-    def _select_action(self, z: torch.Tensor, index: torch.Tensor, rows: int, out_dim: int) -> torch.Tensor:
-        """``z [N * rows, A * out_dim]`` (all actions) -> ``[N, rows, out_dim]`` (each sample's own)."""
-        n = index.shape[0]
-        flat = z.view(n, rows * self.num_actions * out_dim)
-        return flat.gather(1, self._select(index, rows, out_dim)).view(n, rows, out_dim)
-
-    def _select(self, index: torch.Tensor, rows: int, out_dim: int) -> torch.Tensor:
-        """Flat positions of each sample's action block in ``[N, rows * A * out_dim]``."""
-        row = torch.arange(rows, device=index.device).view(1, rows, 1) * (self.num_actions * out_dim)
-        col = torch.arange(out_dim, device=index.device).view(1, 1, out_dim)
-        return (row + index.view(-1, 1, 1) * out_dim + col).view(-1, rows * out_dim)
+                    tangent = tangent @ w[a]
+                elif tangents:  # first layer: ∂x/∂s_j = 1 (distance), −sin θ and cos θ (angle)
+                    slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs)).unsqueeze(-1)
+                    cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs)).unsqueeze(-1)
+                    tangent = torch.addcmul(slope * w[a, :d], cos, sine_rows[a])
+                value = torch.addmm(b[a], value, w[a])
+                if i < len(layers) - 1:
+                    value = torch.tanh(value)
+                    if tangent is not None:
+                        tangent.mul_(1 - value.square().unsqueeze(1))
+            values.append(value)
+            slopes.append(tangent)
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(n, device=order.device)
+        value = torch.cat(values)[inverse]
+        return value, (torch.cat(slopes)[inverse] if tangents else None)
 
     def _check(self, observation: torch.Tensor) -> None:
         if observation.shape[-1:] != (self.obs_dim,):
@@ -175,7 +175,7 @@ class ActionModels(nn.Module):
         ``action`` is one-hot ``[*B, A]`` or an index ``[*B]``.
         """
         obs, index, lead = self._flat(observation, action)
-        out = self._propagate(obs, index)[0] * self.out_std[index] + self.out_mean[index]
+        out = self._propagate(obs, index, denormalise=True)[0]
         nxt = self._next_state(obs, out[:, :-1])
         return nxt.reshape(*lead, self.obs_dim), out[:, -1:].reshape(*lead, 1)
 
@@ -198,10 +198,7 @@ class ActionModels(nn.Module):
         No gradient flows into the models (explanations are constants for learning).
         """
         obs, index, lead = self._flat(observation.detach(), action)
-        value, tangent = self._propagate(obs, index, tangents=True)
-        std = self.out_std[index]
-        value = value * std + self.out_mean[index]
-        tangent = tangent * std.unsqueeze(1)  # [N, d, d + 1], row j: ∂(Δs, r̂)/∂s_j
+        value, tangent = self._propagate(obs, index, tangents=True, denormalise=True)  # tangent row j: ∂(Δs, r̂)/∂s_j
         d = self.obs_dim
         jac = tangent[:, :, :d].transpose(1, 2) + torch.eye(d, dtype=obs.dtype, device=obs.device)
         return (
@@ -314,20 +311,8 @@ class ActionModels(nn.Module):
             "metadata": self.metadata,
             "state_dict": self.state_dict(),
         }
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pt")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(payload, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_write(path, "wb") as f:
+            torch.save(payload, f)
 
     @classmethod
     def load(

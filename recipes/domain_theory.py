@@ -9,6 +9,7 @@ import os
 import time
 from pathlib import Path
 
+from ebnn_rl._utils import atomic_write
 from ebnn_rl.models import ActionModels
 from envs.navigation import task_config
 from envs.transitions import collect_transitions
@@ -100,12 +101,10 @@ def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path,
     results_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = results_dir / "fig3c.csv", results_dir / "fig3c.png"
     fields = ["examples_per_action", "state_error", "reward_error"]
-    tmp = csv_path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_write(csv_path, newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, csv_path)
     sizes = [r["examples_per_action"] for r in rows]
     fig, ax = plt.subplots(figsize=(5, 3.6))
     ax.loglog(sizes, [r["state_error"] for r in rows], "o-", label="next state (mean sq. error per entry)")
@@ -116,7 +115,7 @@ def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path,
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(png_path.with_suffix(".tmp.png"), dpi=120)
+    with atomic_write(png_path, "wb") as f:
+        fig.savefig(f, format="png", dpi=120)
     plt.close(fig)
-    os.replace(png_path.with_suffix(".tmp.png"), png_path)
     return csv_path, png_path

@@ -13,6 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from ebnn_rl._utils import atomic_write
 from recipes import fig4_report as R
 
 
@@ -34,7 +35,8 @@ def main(cfg: DictConfig) -> None:
         claims = R.check_claims(curves, R.read_theory_errors(Path(cfg.fig3c)), learner=learner)
         sections.append(_section(learner, claims))
     tuning = R.load_runs(cfg.tuning_dirs) if cfg.tuning_dirs else []
-    (out / "summary.md").write_text(_summary(sections, tuning, runs, list(cfg.get("notes", []))))
+    with atomic_write(out / "summary.md") as f:
+        f.write(_summary(sections, tuning, runs, list(cfg.get("notes", []))))
     print((out / "summary.md").read_text())
 
 

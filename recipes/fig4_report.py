@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ebnn_rl._utils import atomic_write
+
 
 @dataclass
 class Run:
@@ -247,21 +249,18 @@ def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right", ncol=2)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=120)
     plt.close(fig)
-    tmp.replace(path)
 
 
 def write_curves_csv(runs: list[Run], path: Path) -> None:
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_write(path, newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["learner", "weighting", "theory_size", "seed", "episode", "success_rate"])
         for r in sorted(runs, key=lambda r: (r.learner, r.weighting, r.theory_size, r.seed)):
             for e, s in zip(r.episodes, r.success):
                 writer.writerow([r.learner, r.weighting, r.theory_size, r.seed, int(e), float(s)])
-    tmp.replace(path)
 
 
 def read_theory_errors(fig3c_csv: Path) -> dict[int, float]:

@@ -3,7 +3,7 @@
     python recipes/train.py [weighting=none] [learner=mlp] [theory_size=5] [episodes=100]
     python recipes/train.py run_dir=outputs/train/X resume=true
 
-Each episode is collected with TorchRL's ``Collector`` under ε-greedy exploration, explained
+Each episode is collected with TorchRL's ``env.rollout`` under ε-greedy exploration, explained
 once as it is written to the replay buffer (E1-E3), and then replayed: value and slope targets
 of every stored episode are recomputed under the current Q (E4, E5) and the learner refitted.
 Every ``evaluation.eval_every`` episodes the greedy policy's success rate on the fixed test
@@ -21,12 +21,17 @@ from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
 from envs import navigation
+from recipes import run_files as F
 from recipes import training as T
+from recipes.config_check import check_config
+from recipes.evaluation import Evaluator
+from recipes.learners import stored
+from recipes.recording import open_recording, record_episode
 
 
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    T.check_config(cfg)
+    check_config(cfg)  # the whole config, before anything is written
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     task, env, theory = T.make_env_and_theory(cfg)
@@ -38,14 +43,15 @@ def main(cfg: DictConfig) -> None:
     starts = navigation.start_poses(
         cfg.evaluation.test_starts, cfg.evaluation.test_seed, split=cfg.evaluation.split, **_arena(task)
     )
-    evaluator = T.Evaluator(task, starts)
+    evaluator = Evaluator(task, starts)
     state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0}
-    checkpoint = run_dir / T.CHECKPOINT
+    checkpoint = run_dir / F.CHECKPOINT
     if cfg.resume and checkpoint.exists():
-        state = _resume(checkpoint, learner, rb, egreedy, env)
+        state = _resume(checkpoint, cfg, learner, rb, egreedy, env)
+        print(f"resuming from episode {state['episode']} ({checkpoint})", flush=True)
     elif checkpoint.exists():
         raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")
-    logger = T.open_recording(run_dir, arena) if cfg.logging.rerun else None
+    logger = open_recording(run_dir, arena) if cfg.logging.rerun else None
     start_time = time.perf_counter() - state["wall_time_s"]
 
     def evaluate(episode: int) -> None:
@@ -54,7 +60,7 @@ def main(cfg: DictConfig) -> None:
         state["metrics"].append(
             {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
         )
-        T.write_metrics(state["metrics"], run_dir / "metrics.csv")
+        F.write_metrics(state["metrics"], run_dir / "metrics.csv")
         if logger is not None:
             logger.recording.set_time("env_step", sequence=state["env_steps"])
             logger.log_scalar("success_rate", success, step=episode, timeline="episode")
@@ -67,11 +73,11 @@ def main(cfg: DictConfig) -> None:
         data, first, steps = T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
         state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if logger is not None and episode % cfg.logging.explanation_every == 0:
-            T.record_episode(logger, learner, data, episode, first, arena)
+            record_episode(logger, learner, data, episode, first, arena)
         if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:
             evaluate(episode)
         if episode % cfg.checkpoint_every == 0 or episode == cfg.episodes:
-            _checkpoint(checkpoint, state, learner, rb, egreedy, env, start_time, logger)
+            _checkpoint(checkpoint, cfg, state, learner, rb, egreedy, env, start_time, logger)
         bar.update()
     bar.close()
     if logger is not None:
@@ -89,23 +95,35 @@ def _arena(task: dict) -> dict:
     return {k: v for k, v in task.items() if k in fields}
 
 
-def _checkpoint(path, state, learner, rb, egreedy, env, start_time, logger) -> None:
+def _checkpoint(path, cfg, state, learner, rb, egreedy, env, start_time, logger) -> None:
     state["wall_time_s"] = time.perf_counter() - start_time
     if logger is not None:
         logger.flush()
-    replay = rb[: len(rb)]  # the stored episodes only, not the buffer's whole preallocated storage
+    replay = stored(rb).clone()  # the stored transitions only: a slice of the storage would save all of it
     full = dict(
-        state, learner=learner.state_dict(), replay=replay, exploration=egreedy.state_dict(), rng=T.rng_state(env)
+        state,
+        config=F.resolved_config(cfg),
+        learner=learner.state_dict(),
+        replay=replay,
+        exploration=egreedy.state_dict(),
+        rng=F.rng_state(env),
     )
-    T.save_checkpoint(path, full)
+    F.save_checkpoint(path, full)
 
 
-def _resume(path, learner, rb, egreedy, env) -> dict:
-    saved = torch.load(path, weights_only=False)
+def _resume(path, cfg, learner, rb, egreedy, env) -> dict:
+    saved = F.load_checkpoint(path)
+    differences = F.config_differences(saved.pop("config", {}), F.resolved_config(cfg))
+    if differences:
+        raise ValueError(
+            f"resume=true with settings that differ from the run in {path.parent}:\n  "
+            + "\n  ".join(differences)
+            + f"\n(only {', '.join(F.RESUMABLE_CHANGES)} may change on a resume)"
+        )
     learner.load_state_dict(saved.pop("learner"))
     rb.extend(saved.pop("replay"))  # explained again on write: the same explanations
     egreedy.load_state_dict(saved.pop("exploration"))
-    T.set_rng_state(env, saved.pop("rng"))
+    F.set_rng_state(env, saved.pop("rng"))
     return saved
 
 

@@ -10,11 +10,14 @@ import sys
 import time
 from pathlib import Path
 
+import shutil
+
 import numpy as np
 import pytest
+import torch
 from rerun.chunk import RrdReader
 
-from recipes.training import rerun_cli
+from recipes.recording import rerun_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 # a small theory, trained once for the whole module into its own folder
@@ -74,6 +77,7 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert np.isfinite(values).all()
 
 
+@pytest.mark.slow
 def test_smoke_run_mlp(tmp_path, theory_dir):
     run_dir = tmp_path / "mlp"
     train(run_dir, theory_dir, "learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
@@ -82,6 +86,7 @@ def test_smoke_run_mlp(tmp_path, theory_dir):
     assert (run_dir / "ebnn.rrd").exists() and (run_dir / "checkpoint.pt").exists()
 
 
+@pytest.mark.slow
 def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir):
     again = tmp_path / "again"
     train(again, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
@@ -91,25 +96,54 @@ def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir)
     assert without_wall_time(metrics(other)) != without_wall_time(metrics(local_run))
 
 
+@pytest.mark.slow
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir):
-    args = ["episodes=12", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20"]
+    args = ["episodes=40", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     train(whole, theory_dir, *args)
     proc = train(killed, theory_dir, *args, wait=False)
     deadline = time.time() + 120
     while not (killed / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)
+        time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done_before_kill = int(metrics(killed)[-1]["episode"])
-    assert done_before_kill < 12, "the run finished before it could be killed"
-    verify = [rerun_cli(), "rrd", "verify"]
-    train(killed, theory_dir, *args, "resume=true")
+    checkpoint = torch.load(killed / "checkpoint.pt", weights_only=False)  # whole, however the kill fell
+    assert checkpoint["episode"] < 40, "the run finished before it could be killed"
+    out = train(killed, theory_dir, *args, "resume=true")
+    # the resumed process starts where the checkpoint left off, not from episode 0
+    assert f"resuming from episode {checkpoint['episode']} " in out.stdout
     assert without_wall_time(metrics(killed)) == without_wall_time(metrics(whole))
     # the recording up to the kill is repaired and verifies; the resumed part is a second file
+    verify = [rerun_cli(), "rrd", "verify"]
     for rrd in (killed / "ebnn.rrd", killed / "ebnn.1.rrd"):
         assert subprocess.run([*verify, str(rrd)], capture_output=True).returncode == 0
+    first = min(
+        t for c in RrdReader(str(killed / "ebnn.1.rrd")).stream().to_chunks() if c.entity_path == "/episode/observed"
+        for t in c.to_record_batch().column("episode").to_pylist()
+    )  # fmt: skip
+    assert first == checkpoint["episode"] + 1
+
+
+@pytest.mark.slow
+def test_resume_refuses_other_settings_and_a_truncated_checkpoint(local_run, tmp_path, theory_dir):
+    base = ["episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20"]
+    out = train(local_run, theory_dir, *base, "resume=true", "learner=mlp", check=False)
+    assert out.returncode != 0 and "settings that differ" in out.stderr and "learner.name" in out.stderr
+    copy = tmp_path / "copy"
+    shutil.copytree(local_run, copy)
+    data = (copy / "checkpoint.pt").read_bytes()
+    (copy / "checkpoint.pt").write_bytes(data[: len(data) // 2])
+    out = train(copy, theory_dir, *base, "episodes=8", "resume=true", check=False)
+    assert out.returncode != 0 and f"cannot read the checkpoint {copy / 'checkpoint.pt'}" in out.stderr
+    assert "checkpoint.prev.pt" in out.stderr and "is whole (episode" in out.stderr
+    assert without_wall_time(metrics(copy)) == without_wall_time(metrics(local_run))  # nothing overwritten
+
+
+def test_checkpoint_holds_only_the_stored_transitions(local_run):
+    saved = torch.load(local_run / "checkpoint.pt", weights_only=False)
+    transitions = saved["replay"].numel()
+    assert transitions == int(metrics(local_run)[-1]["env_steps"])
+    assert (local_run / "checkpoint.pt").stat().st_size < 2_000 * transitions + 200_000
 
 
 def test_an_existing_run_is_not_overwritten(local_run, theory_dir):
@@ -117,20 +151,12 @@ def test_an_existing_run_is_not_overwritten(local_run, theory_dir):
     assert out.returncode != 0 and "resume=true" in out.stderr
 
 
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("learner.name=transformer", "learner.name must be one of"),
-        ("lmbda=1.5", "lmbda must lie in"),
-        ("evaluation.eval_every=0", "evaluation.eval_every must be a positive integer"),
-        ("weighting=lob*", "weighting must be one of"),
-    ],
-)
-def test_bad_config_fails_fast(tmp_path, theory_dir, override, message):
+def test_bad_config_fails_before_anything_is_written(tmp_path, theory_dir):
     start = time.perf_counter()
-    out = train(tmp_path / "bad", theory_dir, override, check=False)
-    assert out.returncode != 0 and message in out.stderr
-    assert not (tmp_path / "bad" / "metrics.csv").exists()
+    out = train(tmp_path / "bad", theory_dir, "replay.capacity=0", "exploration.eps_init=1.5", check=False)
+    assert out.returncode != 0 and "replay.capacity must be an integer >= 1" in out.stderr
+    assert "exploration.eps_init must be a finite number in [0, 1]" in out.stderr  # every problem at once
+    assert not any((tmp_path / "bad").glob("*"))
     assert time.perf_counter() - start < 60
 
 

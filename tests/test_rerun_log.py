@@ -15,7 +15,7 @@ from torchrl.record.loggers import CSVLogger
 from ebnn_rl import keys
 from ebnn_rl.rerun_log import ArenaPicture, RerunLogger, get_logger, log_arena, log_explanation
 from envs.navigation import Arena
-from recipes.training import rerun_cli
+from recipes.recording import rerun_cli
 
 ARENA = Arena()
 

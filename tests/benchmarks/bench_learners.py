@@ -20,15 +20,24 @@ from ebnn_rl.objectives import EBNNLoss
 
 def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
     print(f"LocalQuadraticQ, {n_queries} queries, values and gradients for all 5 actions (l = 3, k = 9)")
-    print(f"{'instances/action':>17s} {'queries/s':>12s}")
+    head = ("KD-tree q/s", "brute q/s", "KD / brute", "fits alone q/s")
+    print(f"{'instances/action':>17s}" + "".join(f"{h:>16s}" for h in head))
     queries = torch.rand(n_queries, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
     for size in sizes:
         q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]))
         n = size * 5
         obs = torch.rand(n, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
         q.add(obs, torch.arange(n) % 5, torch.randn(n, 1), torch.randn(n, 4), torch.rand(n, 1))
-        seconds = timed(lambda q=q: q.evaluate(queries), repeats)
-        print(f"{size:17,d} {n_queries / seconds:12,.0f}")
+        q.evaluate(queries[:1])  # builds the index once, as after every change of the memory
+        neighbours = q._brute_force_neighbours(queries)
+        kd = timed(lambda q=q: q.evaluate(queries), repeats)
+        brute = timed(lambda q=q: q._fit_all(queries, q._brute_force_neighbours(queries)), repeats)
+        fits = timed(lambda q=q, nb=neighbours: q._fit_all(queries, nb), repeats)
+        rates = (f"{n_queries / kd:,.0f}", f"{n_queries / brute:,.0f}")
+        cells = (*rates, f"{brute / kd:.2f}x", f"{n_queries / fits:,.0f}")
+        print(f"{size:17,d}" + "".join(f"{c:>16s}" for c in cells))
+        build = timed(lambda q=q: (setattr(q, "_trees", None), q._index()), repeats)
+        print(f"{'':17s} index rebuild after a change of the memory: {1e3 * build:.1f} ms")
 
 
 def bench_loss(batch: int, repeats: int) -> None:

@@ -1,11 +1,14 @@
 """Wall time per training episode, EBNN against the purely inductive learner with the same
-settings, side by side in one run, and where the time goes (collect, explain, replay, evaluate).
+settings, side by side in one run, and where the time goes (collect, explain, replay, evaluate);
+collection against the TorchRL env's own step time; replay's cost as the buffer grows.
 
-    MUJOCO_GL=disable python tests/benchmarks/bench_train.py [--episodes 40] [learner=mlp ...]
+    MUJOCO_GL=disable python tests/benchmarks/bench_train.py [--episodes 40] [--replay-sizes 30,120,500] [overrides]
 
 Extra arguments are Hydra overrides of recipes/config/train.yaml. Both runs use the same seed,
 theory and settings; only ``weighting`` differs (``lob`` vs ``none``). Evaluation is timed as
-one pass over the test starts per ``evaluation.eval_every`` episodes.
+one pass over the test starts per ``evaluation.eval_every`` episodes. The env's step time is
+measured in the same run (``env.rollout`` of replayed random actions, no policy), and a
+collected episode is compared with its own number of steps at that rate.
 """
 
 from __future__ import annotations
@@ -17,9 +20,12 @@ from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from envs import navigation
+from envs.torchrl_env import make_env
 from recipes import training as T
+from recipes.evaluation import Evaluator
 
 CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config"
 
@@ -32,36 +38,81 @@ def run(cfg, episodes: int) -> dict[str, float]:
     learner = T.make_learner(cfg, env.action_spec)
     policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
     starts = navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed)
-    evaluator = T.Evaluator(task, starts)
+    evaluator = Evaluator(task, starts)
     step_limit = navigation.task_config(**task)["step_limit"]
-    seconds = collections.Counter()
+    seconds, steps = collections.Counter(), 0
     for episode in range(1, episodes + 1):
-        T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds)
+        steps += T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds)[2]
         start = time.perf_counter()
         if episode % cfg.evaluation.eval_every == 0:
             evaluator.success_rate(learner.action_values)
         seconds["evaluate"] += time.perf_counter() - start
-    return {k: v / episodes for k, v in seconds.items()}
+    return {k: v / episodes for k, v in seconds.items()}, steps / episodes
+
+
+def env_step_seconds(cfg, steps: int = 2000) -> float:
+    """The TorchRL env's own time per step: a rollout of precomputed random one-hot actions."""
+    env = make_env(seed=cfg.seed, **OmegaConf.to_container(cfg.task))
+    actions = iter(torch.nn.functional.one_hot(torch.randint(5, (steps,)), 5))
+
+    def policy(td):
+        return td.set("action", next(actions))
+
+    start = time.perf_counter()
+    env.rollout(steps, policy=policy, break_when_any_done=False)
+    return (time.perf_counter() - start) / steps
+
+
+def replay_scaling(cfg, sizes: list[int]) -> dict[int, float]:
+    """Seconds of one replay (targets of every stored transition, then the memory re-targeted)
+    with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy."""
+    task, env, theory = T.make_env_and_theory(cfg)
+    torch.manual_seed(cfg.seed)
+    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
+    learner = T.make_learner(cfg, env.action_spec)
+    policy, _ = T.make_exploration(cfg, learner, env.action_spec)
+    step_limit = navigation.task_config(**task)["step_limit"]
+    out = {}
+    for episode in range(1, max(sizes) + 1):
+        rb.extend(T.collect_episode(env, policy, step_limit, episode))
+        if episode in sizes:
+            learner.replay(rb, 1)  # the memory as the run would hold it
+            start = time.perf_counter()
+            learner.replay(rb, 1)
+            out[episode] = (time.perf_counter() - start, len(rb))
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--replay-sizes", default="30,120,500", help="stored episodes at which replay is timed")
     args, overrides = parser.parse_known_args()
     torch.set_num_threads(2)
-    results = {}
+    results, steps = {}, {}
     for weighting in ("lob", "none"):
         with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
             cfg = compose("train", overrides=[*overrides, f"weighting={weighting}", "progress=false"])
-        results[weighting] = run(cfg, args.episodes)
+        results[weighting], steps[weighting] = run(cfg, args.episodes)
+    step_s = env_step_seconds(cfg)
     parts = ("collect", "explain", "replay", "evaluate")
     print(f"{args.episodes} episodes, ms per episode ({cfg.learner.name}, theory {cfg.theory_size}/action)")
-    print(f"{'':24s}" + "".join(f"{p:>10s}" for p in parts) + f"{'total':>10s}")
+    print(f"{'':24s}" + "".join(f"{p:>10s}" for p in parts) + f"{'total':>10s}{'steps':>8s}")
     for weighting, label in (("lob", "EBNN (LOB*)"), ("none", "inductive")):
         row = results[weighting]
-        print(f"{label:24s}" + "".join(f"{1e3 * row[p]:10.1f}" for p in parts) + f"{1e3 * sum(row.values()):10.1f}")
+        cells = "".join(f"{1e3 * row[p]:10.1f}" for p in parts)
+        print(f"{label:24s}{cells}{1e3 * sum(row.values()):10.1f}{steps[weighting]:8.1f}")
     ratio = sum(results["lob"].values()) / sum(results["none"].values())
     print(f"EBNN / inductive time per episode: {ratio:.2f}x")
+    print(f"TorchRL env step (replayed actions, same run): {1e3 * step_s:.3f} ms")
+    for weighting, label in (("lob", "EBNN (LOB*)"), ("none", "inductive")):
+        own = steps[weighting] * step_s
+        print(f"collect / (steps x env step), {label}: {results[weighting]['collect'] / own:.2f}x (target <= 1.5x)")
+    if cfg.learner.name == "local_quadratic" and args.replay_sizes:
+        sizes = sorted(int(x) for x in args.replay_sizes.split(","))
+        print(f"replay (one sweep, {cfg.weighting}) against stored episodes:")
+        for episodes, (sec, transitions) in replay_scaling(cfg, sizes).items():
+            print(f"  {episodes:5d} episodes ({transitions:6d} transitions): {1e3 * sec:8.1f} ms")
 
 
 if __name__ == "__main__":

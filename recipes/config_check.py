@@ -1,0 +1,148 @@
+"""The training config, checked whole before a run writes anything.
+
+Every problem is reported at once, each naming its config key, what is allowed and what was
+given; :func:`check_config` raises one ``ValueError`` listing them all.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from ebnn_rl.transforms import AccuracyWeighting
+from envs import navigation
+from recipes.domain_theory import OBS_DIM, theory_path
+from recipes.learners import LEARNERS
+
+SPLITS = ("test", "validation")
+
+
+class _Checker:
+    def __init__(self, cfg: DictConfig):
+        self.cfg, self.problems = cfg, []
+
+    def get(self, key: str):
+        return OmegaConf.select(self.cfg, key, default=None, throw_on_missing=False)
+
+    def fail(self, key: str, allowed: str, value) -> None:
+        self.problems.append(f"{key} must be {allowed}, got {value!r}")
+
+    def integer(self, key: str, low: int | None = None, high: int | None = None) -> int | None:
+        value = self.get(key)
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        ok = ok and (low is None or value >= low) and (high is None or value <= high)
+        if not ok:
+            self.fail(key, _range("an integer", low, high), value)
+            return None
+        return value
+
+    def number(self, key: str, low: float | None = None, high: float | None = None, *, open_low=False) -> None:
+        value = self.get(key)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        ok = ok and (low is None or (value > low if open_low else value >= low)) and (high is None or value <= high)
+        if not ok:
+            self.fail(key, _range("a finite number", low, high, open_low), value)
+
+    def choice(self, key: str, allowed) -> None:
+        if self.get(key) not in allowed:
+            self.fail(key, f"one of {tuple(allowed)}", self.get(key))
+
+    def boolean(self, key: str) -> None:
+        if not isinstance(self.get(key), bool):
+            self.fail(key, "true or false", self.get(key))
+
+    def positive_vector(self, key: str, size: int) -> None:
+        value = self.get(key)
+        value = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+        ok = isinstance(value, list) and len(value) == size
+        ok = ok and all(isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in value)
+        if not ok:
+            self.fail(key, f"a list of {size} positive numbers", value)
+
+
+def _range(kind: str, low, high, open_low: bool = False) -> str:
+    if low is not None and high is not None:
+        return f"{kind} in {'(' if open_low else '['}{low}, {high}]"
+    if low is not None:
+        return f"{kind} {'>' if open_low else '>='} {low}"
+    return kind
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Fails fast, before any training or writing, on a config that cannot run correctly."""
+    c = _Checker(cfg)
+    c.integer("seed", 0)
+    episodes = c.integer("episodes", 1)
+    c.integer("theory_size", 1)
+    c.choice("weighting", AccuracyWeighting.MODES)
+    c.number("gamma", 0, 1)
+    c.number("lmbda", 0, 1)
+    c.integer("checkpoint_every", 1)
+    for key in ("resume", "progress", "logging.rerun"):
+        c.boolean(key)
+    c.integer("logging.explanation_every", 1)
+    _check_learner(c)
+    c.number("exploration.eps_init", 0, 1)
+    c.number("exploration.eps_end", 0, 1)
+    c.integer("exploration.annealing_episodes", 1)
+    c.integer("replay.sweeps", 1)
+    capacity = c.integer("replay.capacity", 1)
+    c.integer("evaluation.eval_every", 1)
+    c.integer("evaluation.test_starts", 1)
+    c.integer("evaluation.test_seed", 0)
+    c.choice("evaluation.split", SPLITS)
+    c.number("explain.max_prediction_error", 0, open_low=True)
+    c.number("explain.reward_scale", 0, open_low=True)
+    c.positive_vector("explain.state_scale", OBS_DIM)
+    _check_theory(c)
+    task = OmegaConf.to_container(cfg.task)
+    try:
+        step_limit = navigation.task_config(**task)["step_limit"]
+        navigation.reach(**task)  # every task argument's own check
+    except (TypeError, ValueError) as error:
+        c.problems.append(f"task: {error}")
+        step_limit = None
+    if None not in (capacity, episodes, step_limit) and capacity < episodes * step_limit:
+        c.problems.append(
+            f"replay.capacity must hold every step of the run (episodes x task.step_limit = {episodes} x "
+            f"{step_limit} = {episodes * step_limit}), got {capacity}: replay re-targets every stored episode, "
+            "so a storage that wraps around would drop episodes mid-run"
+        )
+    if c.problems:
+        raise ValueError("bad training config:\n  " + "\n  ".join(c.problems))
+    path = theory_path(cfg.theory.dir, cfg.theory_size, task)
+    if not path.exists() and not _writable(path.parent):
+        raise ValueError(f"domain theory {path} is missing and cannot be made there (not writable)")
+
+
+def _check_learner(c: _Checker) -> None:
+    c.choice("learner.name", LEARNERS)
+    if c.get("learner.name") == "local_quadratic":
+        near = c.integer("learner.neighbours", 1)
+        c.integer("learner.inductive_neighbours", near or 1)
+        c.number("learner.ridge", 0, open_low=True)
+        c.number("learner.epsilon", 0, open_low=True)
+        c.positive_vector("learner.feature_scale", OBS_DIM)
+    elif c.get("learner.name") == "mlp":
+        for key in ("hidden", "updates_per_sweep", "slices", "slice_len"):
+            c.integer(f"learner.{key}", 1)
+        c.number("learner.lr", 0, open_low=True)
+        c.number("learner.slope_coef", 0)
+        c.number("learner.tau", 0, 1, open_low=True)
+
+
+def _check_theory(c: _Checker) -> None:
+    for key in ("hidden", "steps", "batch_size", "held_out_per_action"):
+        c.integer(f"theory.{key}", 1)
+    c.integer("theory.seed", 0)
+    c.number("theory.lr", 0, open_low=True)
+    c.number("theory.prior", 0)
+
+
+def _writable(folder: Path) -> bool:
+    while not folder.exists():
+        folder = folder.parent
+    return folder.is_dir() and os.access(folder, os.W_OK)

@@ -1,0 +1,133 @@
+"""The training recipe's learners: the paper's local quadratic Q and a neural Q, behind one
+small interface (``greedy``, ``action_values``, ``value_and_slope``, ``replay``, state dicts)."""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.modules import MLP, QValueActor
+from torchrl.objectives import SoftUpdate
+
+from ebnn_rl import keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.instance_q import LocalQuadraticQ
+from ebnn_rl.objectives import EBNNLoss
+from recipes.domain_theory import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
+
+LEARNERS = ("local_quadratic", "mlp")
+
+
+def stored(rb: TensorDictReplayBuffer) -> TensorDictBase:
+    """Every stored transition in the order it was collected. Replay and resume rely on that
+    order (episodes whole, oldest first), which a storage that has wrapped around no longer
+    keeps: that is refused, not silently reordered (the recipe's config check sizes the buffer
+    for the whole run)."""
+    data = rb[: len(rb)]
+    ids = data["collector", "traj_ids"]
+    if len(ids) > 1 and (ids[1:] < ids[:-1]).any():
+        raise RuntimeError(
+            f"the replay buffer's storage has wrapped around (capacity {len(rb.storage)}): its transitions "
+            "are no longer in the order they were collected; give replay.capacity room for every step of the run"
+        )
+    return data
+
+
+class LocalQuadraticLearner:
+    """The paper's learner: every stored transition is an instance; replay re-targets them all."""
+
+    def __init__(self, cfg: DictConfig, action_spec):
+        c = cfg.learner
+        self.q = LocalQuadraticQ(
+            OBS_DIM,
+            NUM_ACTIONS,
+            neighbours=c.neighbours,
+            inductive_neighbours=c.inductive_neighbours,
+            ridge=c.ridge,
+            epsilon=c.epsilon,
+            feature_scale=torch.tensor(list(c.feature_scale)),
+            angle_dims=ANGLE_DIMS,
+        )
+        self.estimator = TDLambdaSlopeEstimator(
+            gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=self.q.as_value_network()
+        )
+        self.greedy = self.q.greedy_policy()
+
+    def action_values(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.q.evaluate(observation)[0]
+
+    def value_and_slope(self, observation, action):
+        value, grad = self.q.evaluate(observation)
+        index = action.argmax(-1)
+        rows = torch.arange(len(index))
+        return value[rows, index], grad[rows, index]
+
+    def replay(self, rb: TensorDictReplayBuffer, sweeps: int) -> TensorDictBase:
+        """``sweeps`` times: every stored transition's targets under the current Q, then the
+        memory re-targeted. The memory holds the stored transitions in order, so only the new
+        ones are added (their neighbour index is rebuilt once) and the rest re-targeted."""
+        data = stored(rb)
+        for _ in range(sweeps):
+            self.estimator(data)  # targets under the current Q
+            targets = (data[keys.VALUE_TARGET], data[keys.SLOPE_TARGET], data[keys.SLOPE_WEIGHT])
+            old = len(self.q)
+            if old:
+                self.q.set_targets(*(t[:old] for t in targets))
+            if old < len(data):
+                self.q.add(data["observation"][old:], data["action"][old:], *(t[old:] for t in targets))
+        return data
+
+    def state_dict(self) -> dict:
+        return {"q": self.q.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.q.load_state_dict(state["q"])
+
+
+class MLPLearner:
+    """A neural Q trained with EBNNLoss on ``[slices, T]`` batches from ``SliceSampler``."""
+
+    def __init__(self, cfg: DictConfig, action_spec):
+        c = cfg.learner
+        net = MLP(
+            in_features=OBS_DIM,
+            out_features=NUM_ACTIONS,
+            num_cells=[c.hidden, c.hidden],
+            activation_class=torch.nn.Tanh,
+        )
+        self.greedy = QValueActor(net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
+        self.loss = EBNNLoss(self.greedy, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True)
+        self.loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
+        self.updater = SoftUpdate(self.loss, tau=c.tau)
+        self.optim = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
+        self.updates = c.updates_per_sweep
+        self.net = net
+
+    def action_values(self, observation: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            return self.net(observation)
+
+    def value_and_slope(self, observation, action):
+        obs = observation.detach().requires_grad_(True)
+        value = (self.net(obs) * action).sum(-1)
+        (grad,) = torch.autograd.grad(value.sum(), obs)
+        return value.detach(), grad
+
+    def replay(self, rb: TensorDictReplayBuffer, sweeps: int) -> TensorDictBase:
+        for _ in range(sweeps * self.updates):
+            out = self.loss(rb.sample())
+            self.optim.zero_grad(set_to_none=True)
+            (out["loss_value"] + out["loss_slope"]).backward()
+            self.optim.step()
+            self.updater.step()
+        data = stored(rb)
+        self.loss.value_estimator(data, target_params=self.loss.target_value_network_params)
+        return data
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        self.optim.load_state_dict(state["optim"])
