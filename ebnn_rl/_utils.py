@@ -14,6 +14,16 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 
+def network_keys(network, observation_key: NestedKey, action_value_key: NestedKey) -> tuple[NestedKey, NestedKey]:
+    """Where a value network reads observations and writes action values: its own single input
+    key (a plain module wrapped by a loss reads ``"observation"`` whatever the data calls it),
+    and the data's action-value key if it writes one, else its own single output key."""
+    in_keys, out_keys = list(network.in_keys), list(network.out_keys)
+    in_key = in_keys[0] if len(in_keys) == 1 else observation_key
+    out_key = action_value_key if action_value_key in out_keys or len(out_keys) != 1 else out_keys[0]
+    return in_key, out_key
+
+
 def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.Tensor:
     """``tensordict[key]``, or a ``KeyError`` that names the key and who needed it."""
     value = tensordict.get(key, None)

@@ -14,7 +14,7 @@ from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
-from ebnn_rl._utils import require
+from ebnn_rl._utils import network_keys, require
 
 
 class TDLambdaSlopeEstimator(ValueEstimatorBase):
@@ -137,10 +137,11 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         k = self.tensor_keys
         net = self.value_network
         if isinstance(net, TensorDictModuleBase):
-            out = net(TensorDict({k.observation: obs}, batch_size=obs.shape[:-1]))
-            action_value = out.get(k.action_value, None)
+            in_key, out_key = network_keys(net, k.observation, k.action_value)
+            out = net(TensorDict({in_key: obs}, batch_size=obs.shape[:-1]))
+            action_value = out.get(out_key, None)
             if action_value is None:
-                raise KeyError(f"the value network wrote no {k.action_value!r} (its out_keys: {net.out_keys})")
+                raise KeyError(f"the value network wrote no {out_key!r} (its out_keys: {net.out_keys})")
             return action_value, out.get(k.action_value_grad, None)
         return net(obs), None
 

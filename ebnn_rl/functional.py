@@ -127,6 +127,8 @@ def n_step_accuracy(accuracy: torch.Tensor, done: torch.Tensor, *, time_dim: int
         raise ValueError("accuracy must lie in [0, 1]")
     acc, done = accuracy.movedim(time_dim, 0), done.movedim(time_dim, 0).bool()
     out = torch.empty_like(acc)
+    if acc.shape[0] == 0:  # no steps: nothing to weight
+        return out.movedim(0, time_dim)
     carry = torch.ones_like(acc[0])
     for t in reversed(range(acc.shape[0])):
         carry = acc[t] * torch.where(done[t], torch.ones_like(carry), carry)
@@ -155,6 +157,8 @@ def td_lambda_value_estimate(
         if t.shape != next_state_value.shape:
             raise ValueError(f"{name} {tuple(t.shape)} must match next_state_value {tuple(next_state_value.shape)}")
     _check_finite(next_state_value=next_state_value, reward=reward)
+    if next_state_value.shape[time_dim] == 0:  # no steps: no targets (TorchRL's return needs one)
+        return torch.empty_like(next_state_value)
     return td_lambda_return_estimate(
         gamma, lmbda, next_state_value, reward, done.bool(), terminated.bool(), time_dim=time_dim
     )
@@ -207,6 +211,8 @@ def td_lambda_slope_estimate(
     cut = done.movedim(time_dim, 0).bool()
     live = (~terminated.movedim(time_dim, 0).bool()).to(g.dtype)
     out = torch.empty_like(rho)
+    if rho.shape[0] == 0:  # no steps: no targets
+        return out.movedim(0, time_dim)
     carry = g[-1]
     for t in reversed(range(rho.shape[0])):
         bootstrap = g[t] * live[t]  # g_{t+1}, zero after a true ending

@@ -203,7 +203,8 @@ class LocalQuadraticQ(nn.Module):
             for start in range(0, len(query), _FIT_CHUNK):  # chunks keep the normal equations in cache
                 rows = slice(start, start + _FIT_CHUNK)
                 value[rows], grad[rows] = self._fit(query[rows], neighbours[rows])
-        return value.reshape(*lead, self.num_actions).to(dtype), grad.reshape(*lead, self.num_actions, -1).to(dtype)
+        value, grad = value.reshape(*lead, self.num_actions), grad.reshape(*lead, self.num_actions, self.obs_dim)
+        return value.to(dtype), grad.to(dtype)
 
     # ----------------------------------------------------------------------------- neighbours
 

@@ -13,7 +13,7 @@ from torchrl.objectives.value.advantages import ValueEstimatorBase
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
-from ebnn_rl._utils import require
+from ebnn_rl._utils import network_keys, require
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 
 WEIGHTINGS = ("lob", "uniform", "none")
@@ -132,6 +132,8 @@ class EBNNLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k = self.tensor_keys
+        if tensordict.batch_size.numel() == 0:  # a mean over nothing is NaN: no loss to step on
+            raise ValueError(f"{type(self).__name__} got an empty batch (shape {tuple(tensordict.shape)})")
         target_params = self.target_value_network_params if self.delay_value else self.value_network_params.detach()
         self.value_estimator(tensordict, target_params=target_params)  # writes Q̂ and ∇̂
         value_target = self._get(tensordict, k.value_target).detach()
@@ -150,9 +152,10 @@ class EBNNLoss(LossModule):
 
     def _losses(self, tensordict, observation, action, value_target, slope_target, use_slopes) -> dict:
         k = self.tensor_keys
+        in_key, out_key = network_keys(self.value_network, k.observation, k.action_value)
         with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
-            out = self.value_network(TensorDict({k.observation: observation}, batch_size=observation.shape[:-1]))
-        action_value = out.get(k.action_value)
+            out = self.value_network(TensorDict({in_key: observation}, batch_size=observation.shape[:-1]))
+        action_value = out.get(out_key)
         if action.shape != action_value.shape:
             raise ValueError(
                 f"{k.action!r} must be one-hot like the action values {tuple(action_value.shape)}, "

@@ -153,3 +153,9 @@ def test_cat_layout_equals_each_episode_alone():
         alone = est(td[b].clone())
         torch.testing.assert_close(out[keys.SLOPE_TARGET][4 * b : 4 * b + 4], alone[keys.SLOPE_TARGET])
         torch.testing.assert_close(out[keys.VALUE_TARGET][4 * b : 4 * b + 4], alone[keys.VALUE_TARGET])
+
+
+def test_an_empty_trajectory_gives_empty_targets():
+    td = trajectories(B=2, T=6)[:, :0]
+    TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())(td)
+    assert td[keys.VALUE_TARGET].shape == (2, 0, 1) and td[keys.SLOPE_TARGET].shape == (2, 0, 4)

@@ -179,3 +179,35 @@ def test_bad_input():
         q.evaluate(torch.full((2, 4), float("nan")))
     with pytest.raises(ValueError, match="value_target"):
         q.set_targets(torch.zeros(5, 1), torch.zeros(5, 4), torch.zeros(5, 1))
+
+
+def test_an_empty_batch_of_queries_gives_empty_values_and_gradients():
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3))
+    for _ in range(2):  # empty memory, then a filled one
+        value, grad = q.evaluate(torch.zeros(0, 4))
+        assert value.shape == (0, 5) and grad.shape == (0, 5, 4)
+        q.add(torch.randn(10, 4), torch.arange(10) % 5, torch.randn(10, 1), torch.randn(10, 4), torch.ones(10, 1))
+
+
+def test_kd_tree_neighbours_equal_brute_force_with_angles_wrapped():
+    gen = torch.Generator().manual_seed(0)
+    low, span = torch.tensor([0.0, -math.pi, 0.0, -math.pi]), torch.tensor([2.0, 2 * math.pi, 2.0, 2 * math.pi])
+    q = LocalQuadraticQ(4, 5, inductive_neighbours=9, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1, 0.3, 1]))
+    points = torch.rand(3000, 4, generator=gen) * span + low
+    q.add(
+        points,
+        torch.randint(5, (3000,), generator=gen),
+        torch.zeros(3000, 1),
+        torch.zeros(3000, 4),
+        torch.ones(3000, 1),
+    )
+    queries = torch.rand(500, 4, generator=gen) * span + low
+    queries[:50, 1] = math.pi - 1e-3  # next to the cut: neighbours on both sides of it
+    kd = q._neighbours(q._search_coordinates(queries))
+    assert torch.equal(kd, q._brute_force_neighbours(queries))
+    assert (kd >= 0).all()
+    # one action with fewer instances than k: the rest is -1, as brute force says
+    few = LocalQuadraticQ(2, 2, inductive_neighbours=4)
+    few.add(torch.randn(3, 2), torch.tensor([0, 0, 1]), torch.zeros(3, 1), torch.zeros(3, 2), torch.ones(3, 1))
+    x = torch.randn(7, 2)
+    assert torch.equal(few._neighbours(few._search_coordinates(x)), few._brute_force_neighbours(x))

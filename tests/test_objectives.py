@@ -195,3 +195,44 @@ def test_training_an_mlp_on_explained_episodes_lowers_both_losses():
     last = loss(explained.clone())
     assert last["loss_value"] < 0.5 * first["loss_value"]
     assert last["loss_slope"] < 0.5 * first["loss_slope"]
+
+
+def test_set_keys_renames_the_observation_of_a_plain_module():
+    # a plain module is wrapped by the loss; renaming the data's keys must reach it and the estimator
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
+    T = 6
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    td = TensorDict(
+        {
+            "obs": torch.randn(T, 4),
+            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
+            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
+            keys.REWARD_GRADIENT: torch.randn(T, 4),
+            keys.SLOPE_WEIGHT: torch.rand(T, 1),
+            "next": {"obs": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+        },
+        batch_size=[T],
+    )
+    renamed = EBNNLoss(net, delay_value=False)
+    renamed.set_keys(observation="obs")
+    out = renamed(td.clone())
+    plain = td.clone().rename_key_("obs", "observation")
+    plain["next"].rename_key_("obs", "observation")
+    expected = EBNNLoss(net, delay_value=False)(plain)
+    torch.testing.assert_close(out["loss_value"], expected["loss_value"])
+    torch.testing.assert_close(out["loss_slope"], expected["loss_slope"])
+
+
+def test_reduction_sum_is_the_mean_times_the_batch():
+    W = torch.randn(5, 4)
+    td = batch()
+    mean, total = given_loss(linear_q(W))(td.clone()), given_loss(linear_q(W), reduction="sum")(td.clone())
+    torch.testing.assert_close(total["loss_value"], mean["loss_value"] * len(td))
+    torch.testing.assert_close(total["loss_slope"], mean["loss_slope"] * len(td))
+
+
+def test_an_empty_batch_is_refused_not_a_nan():
+    with pytest.raises(ValueError, match="empty batch"):
+        given_loss(linear_q(torch.randn(5, 4)))(batch()[:0])

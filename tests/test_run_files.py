@@ -43,7 +43,7 @@ def test_a_truncated_checkpoint_names_the_file_and_the_previous_one(tmp_path):
     data = path.read_bytes()
     path.unlink()  # the previous checkpoint is a hard link: write a new file, do not truncate it in place
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises(RuntimeError, match="cannot read the checkpoint .*checkpoint.pt") as error:
+    with pytest.raises(RuntimeError, match=r"cannot read the checkpoint .*checkpoint\.pt") as error:
         F.load_checkpoint(path)
     assert "checkpoint.prev.pt, is whole (episode 5)" in str(error.value)
 

@@ -161,3 +161,8 @@ def test_bad_input(theory, episodes):
                 "next", TensorDict(observation=torch.zeros(2, 3), reward=torch.zeros(2, 1), batch_size=[2])
             )
         )
+
+
+def test_an_empty_batch_gives_empty_explanations_and_weights(theory, episodes):
+    td = Compose(explainer(theory), AccuracyWeighting("lob"))(episodes[:0].clone())
+    assert td[keys.MODEL_JACOBIAN].shape == (0, 4, 4) and td[keys.SLOPE_WEIGHT].shape == (0, 1)
