@@ -12,6 +12,7 @@ Control", NIPS 5, sections 2.3 (LOB*) and 2.4 (Eq. 1 and its derivative).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 
@@ -19,13 +20,44 @@ import torch
 from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 __all__ = [
+    "checks_value",
     "n_step_accuracy",
     "one_step_accuracy",
     "prediction_error",
     "td_lambda_slope_estimate",
     "td_lambda_value_estimate",
+    "value_checks",
     "wrap_angle",
 ]
+
+_VALUE_CHECKS = "host"
+_MODES = ("host", "always", "never")
+
+
+@contextlib.contextmanager
+def value_checks(mode: str):
+    """Sets, for the block, when the library checks tensor *values* (NaN, ranges) in its hot paths:
+    ``"host"`` (default) on CPU tensors only, where a check costs no device sync; ``"always"``
+    (debugging on an accelerator: each check synchronises); ``"never"``. Shapes are always
+    checked, and nothing is checked while ``torch.compile`` traces (no graph breaks).
+
+        with ebnn_rl.functional.value_checks("always"): loss(batch)
+    """
+    global _VALUE_CHECKS
+    if mode not in _MODES:
+        raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
+    previous, _VALUE_CHECKS = _VALUE_CHECKS, mode
+    try:
+        yield
+    finally:
+        _VALUE_CHECKS = previous
+
+
+def checks_value(tensor: torch.Tensor) -> bool:
+    """Whether a value check on ``tensor`` runs now (see :func:`value_checks`)."""
+    if _VALUE_CHECKS == "never" or torch.compiler.is_compiling():
+        return False
+    return _VALUE_CHECKS == "always" or tensor.device.type == "cpu"
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -36,13 +68,15 @@ def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
 def _check_unit_interval(**values) -> None:
     for name, value in values.items():
         v = torch.as_tensor(value)
+        if not checks_value(v):
+            continue
         if not torch.isfinite(v).all() or (v < 0).any() or (v > 1).any():
             raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
 
 
 def _check_finite(**tensors) -> None:
     for name, t in tensors.items():
-        if t.dtype.is_floating_point and not torch.isfinite(t).all():
+        if t.dtype.is_floating_point and checks_value(t) and not torch.isfinite(t).all():
             raise ValueError(f"{name} has NaN or inf entries")
 
 
@@ -79,7 +113,7 @@ def prediction_error(
             f"must both be [*B, 1] for observations {tuple(observation.shape)}"
         )
     state_scale = torch.as_tensor(state_scale, dtype=observation.dtype, device=observation.device)
-    if (state_scale <= 0).any() or not reward_scale > 0:
+    if checks_value(state_scale) and ((state_scale <= 0).any() or not reward_scale > 0):
         raise ValueError(f"state_scale and reward_scale must be positive, got {state_scale.tolist()}, {reward_scale}")
     _check_finite(predicted_observation=predicted_observation, observation=observation, reward=reward)
     delta = predicted_observation - observation
@@ -123,7 +157,7 @@ def n_step_accuracy(accuracy: torch.Tensor, done: torch.Tensor, *, time_dim: int
     if accuracy.ndim < 2:
         raise ValueError(f"accuracy must have shape [*B, T, 1], got {tuple(accuracy.shape)}")
     _check_finite(accuracy=accuracy)
-    if (accuracy < 0).any() or (accuracy > 1).any():
+    if checks_value(accuracy) and ((accuracy < 0).any() or (accuracy > 1).any()):
         raise ValueError("accuracy must lie in [0, 1]")
     acc, done = accuracy.movedim(time_dim, 0), done.movedim(time_dim, 0).bool()
     out = torch.empty_like(acc)

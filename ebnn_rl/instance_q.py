@@ -17,7 +17,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from ebnn_rl import keys
-from ebnn_rl.functional import _check_finite, wrap_angle
+from ebnn_rl.functional import _check_finite, checks_value, wrap_angle
 from ebnn_rl.models import action_index
 
 _FIELDS = ("states", "actions", "values", "slopes", "weights")
@@ -161,7 +161,7 @@ class LocalQuadraticQ(nn.Module):
             if tuple(tensor.shape) != want[name]:
                 raise ValueError(f"{name} must have shape {want[name]}, got {tuple(tensor.shape)}")
         _check_finite(**got)
-        if (slope_weight < 0).any():
+        if checks_value(slope_weight) and (slope_weight < 0).any():
             raise ValueError("slope_weight must be non-negative")
         like = self.states
         return (

@@ -13,6 +13,8 @@ REWARD = "reward"
 DONE = "done"
 TERMINATED = "terminated"
 ACTION_VALUE = "action_value"  # [*B, A], as QValueModule writes it
+TRAJ_IDS = ("collector", "traj_ids")  # [*B, T]: the trajectory each step belongs to, as collectors write it
+COLLECTOR_MASK = ("collector", "mask")  # [*B, T]: valid (not padded) steps, as TorchRL's collectors write it
 ACTION_VALUE_GRAD = "action_value_grad"  # [*B, A, d]: ∂Q(s, a)/∂s, where a Q approximator gives it
 
 PREDICTED_OBSERVATION = (EBNN, "predicted_observation")  # [*B, T, d]  M_{a_t}(s_t)

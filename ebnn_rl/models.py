@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from ebnn_rl._utils import atomic_write
-from ebnn_rl.functional import wrap_angle
+from ebnn_rl.functional import checks_value, wrap_angle
 
 _FORMAT = "ebnn_rl.ActionModels"
 _FORMAT_VERSION = 1
@@ -28,7 +28,7 @@ def action_index(action: torch.Tensor, num_actions: int, batch_shape: torch.Size
     """One-hot ``[*B, A]`` (TorchRL's convention) or index ``[*B]`` -> index ``[*B]``."""
     batch_shape = torch.Size(batch_shape)
     if action.shape == (*batch_shape, num_actions):
-        if not (action.sum(-1) == 1).all():
+        if checks_value(action) and not (action.sum(-1) == 1).all():
             raise ValueError(f"action of shape {tuple(action.shape)} is not one-hot over {num_actions} actions")
         return action.argmax(-1)
     if action.shape != batch_shape:
@@ -36,7 +36,7 @@ def action_index(action: torch.Tensor, num_actions: int, batch_shape: torch.Size
             f"action must be one-hot {(*batch_shape, num_actions)} or an index {tuple(batch_shape)}, "
             f"got shape {tuple(action.shape)}"
         )
-    if action.dtype.is_floating_point or ((action < 0) | (action >= num_actions)).any():
+    if action.dtype.is_floating_point or (checks_value(action) and ((action < 0) | (action >= num_actions)).any()):
         raise ValueError(f"action indices must be integers in [0, {num_actions}), got {action.unique().tolist()}")
     return action.long()
 

@@ -17,6 +17,7 @@ arguments, so any TorchRL env with a 2-D picture can be recorded.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from collections.abc import Callable, Sequence
@@ -91,15 +92,28 @@ class RerunLogger(Logger):
     def recording(self) -> rr.RecordingStream:
         return self.experiment
 
+    @contextlib.contextmanager
+    def _at(self, step: int | None, timeline: str | None = None):
+        """Logs inside the block at ``step`` of ``timeline`` (default: the logger's), then takes that
+        timeline off the stream again: a step given here never leaks into later rows (rerun's
+        ``set_time`` is sticky) such as :func:`log_explanation`'s."""
+        if step is None:
+            yield
+            return
+        name = timeline or self.timeline
+        self.experiment.set_time(name, sequence=int(step))
+        try:
+            yield
+        finally:
+            self.experiment.disable_timeline(name)
+
     def log_scalar(self, name: str, value: float, step: int | None = None, *, timeline: str | None = None) -> None:
-        if step is not None:
-            self.experiment.set_time(timeline or self.timeline, sequence=int(step))
-        self.experiment.log(f"metrics/{name}", rr.Scalars(float(value)))
+        with self._at(step, timeline):
+            self.experiment.log(f"metrics/{name}", rr.Scalars(float(value)))
 
     def log_str(self, name: str, value: str, step: int | None = None) -> None:
-        if step is not None:
-            self.experiment.set_time(self.timeline, sequence=int(step))
-        self.experiment.log("log", rr.TextLog(f"{name}: {value}"))
+        with self._at(step):
+            self.experiment.log("log", rr.TextLog(f"{name}: {value}"))
 
     def log_hparams(self, cfg) -> None:
         from omegaconf import DictConfig, OmegaConf
@@ -109,22 +123,30 @@ class RerunLogger(Logger):
         self.experiment.log("hparams", rr.TextDocument(text), static=True)
 
     def log_histogram(self, name: str, data: Sequence, **kwargs) -> None:
-        bins = int(kwargs.get("bins", 20))
-        counts, _ = np.histogram(np.asarray(data, dtype=np.float64), bins=bins)
-        if kwargs.get("step") is not None:
-            self.experiment.set_time(self.timeline, sequence=int(kwargs["step"]))
-        self.experiment.log(f"histograms/{name}", rr.BarChart(counts))
+        """``data`` binned with ``numpy.histogram(bins=kwargs.get("bins", 20))``: a bar chart whose
+        abscissa holds each bin's left edge and whose widths the bins' widths, so the edges survive."""
+        counts, edges = np.histogram(np.asarray(data, dtype=np.float64), bins=kwargs.get("bins", 20))
+        with self._at(kwargs.get("step")):
+            self.experiment.log(f"histograms/{name}", rr.BarChart(counts, abscissa=edges[:-1], widths=np.diff(edges)))
 
     def log_video(self, name: str, video: torch.Tensor, step: int | None = None, **kwargs) -> None:
-        """``video [T, C, H, W]`` (or ``[N, T, C, H, W]``, first clip) as images on timeline ``frame``."""
+        """``video [T, C, H, W]`` or ``[N, T, C, H, W]`` (TorchRL's layout): frame ``t`` of clip ``n`` goes
+        to ``videos/<name>`` (``videos/<name>/<n>`` for ``N > 1``) at ``frame = t`` and at ``step`` of the
+        logger's timeline, so clips logged at different steps are kept apart."""
         frames = torch.as_tensor(video)
-        if frames.ndim == 5:
-            frames = frames[0]
-        if frames.ndim != 4:
-            raise ValueError(f"video must be [T, C, H, W] or [N, T, C, H, W], got shape {tuple(frames.shape)}")
-        for t, frame in enumerate(frames.permute(0, 2, 3, 1).cpu().numpy()):
-            self.experiment.set_time("frame", sequence=t)
-            self.experiment.log(f"videos/{name}", rr.Image(frame))
+        if frames.ndim == 4:
+            frames = frames[None]
+        if frames.ndim != 5 or frames.shape[2] not in (1, 3, 4):
+            raise ValueError(
+                f"video must be [T, C, H, W] or [N, T, C, H, W] with C in (1, 3, 4), got {tuple(frames.shape)}"
+            )
+        with self._at(step):
+            for n, clip in enumerate(frames.permute(0, 1, 3, 4, 2).cpu().numpy()):
+                entity = f"videos/{name}" if len(frames) == 1 else f"videos/{name}/{n}"
+                for t, frame in enumerate(clip):
+                    self.experiment.set_time("frame", sequence=t)
+                    self.experiment.log(entity, rr.Image(frame))
+            self.experiment.disable_timeline("frame")
 
     def shutdown(self, timeout: float | None = None) -> None:
         if self._service_shutdown:

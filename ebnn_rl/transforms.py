@@ -11,8 +11,8 @@ import dataclasses
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import Composite, Unbounded
-from torchrl.envs.transforms import Transform
+from torchrl.envs import EnvBase
+from torchrl.envs.transforms import Compose, Transform
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
@@ -52,18 +52,20 @@ class ModelJacobianExplainer(_KeyedTransform):
     ``c_t = clamp(1 − e_t / e_max, 0, 1)`` with ``e_t = ‖(ŝ_{t+1} − s_{t+1})/σ_s‖ + |r̂_t − r_t|/σ_r``.
     The explanations are constants for learning: no gradient flows into the models.
 
-    Where it runs:
+    Where it runs (DESIGN section 5, "Placements"):
 
-    * on a collected trajectory or a replay-buffer sample (``forward``, i.e. ``explainer(td)``):
-      reads ``observation``, ``action`` and ``("next", "observation" / "reward")`` and writes
-      the ``("ebnn", ...)`` keys beside ``action``, one per transition;
+    * on a collected trajectory (``explainer(td)``): reads ``observation``, ``action`` and
+      ``("next", "observation" / "reward")`` and writes the ``("ebnn", ...)`` keys beside
+      ``action``, one per transition; flat (``"cat"``) or ``[B, T]``. A padded ``[B, T]`` batch
+      (a collector's default ``traj_format``) is explained on the steps its
+      ``("collector", "mask")`` marks valid; padded steps get ``c = 0``, ``ŝ = s`` and zeros;
     * on a replay buffer at write time: ``rb.append_transform(explainer, invert=True)`` (episodes
-      are explained once, when they are stored);
-    * in a ``TransformedEnv`` (alone or in a ``Compose``): ``_step`` sees ``s_t`` and
-      ``s_{t+1}`` and writes the explanation of the step *with the next observation*, i.e.
-      under ``("next", "ebnn", ...)`` of a rollout, declared in the observation spec. After a
-      reset, where no step has been explained, the entries are placeholders (zeros, and
-      ``ŝ = s``).
+      are explained once, when they are stored), or at sample time (``transform=``): one
+      transition needs nothing but itself, so both give the numbers of the first placement;
+    * not inside a ``TransformedEnv``: refused. The explanation of a step needs the next
+      observation, and TorchRL carries a step's next entries to the root of the following
+      step, so the root keys every downstream module reads would hold the *previous* step's
+      explanation (and a placeholder after each reset). Explain the collected rollout instead.
 
     Args:
         action_models: the domain theory.
@@ -95,16 +97,14 @@ class ModelJacobianExplainer(_KeyedTransform):
         if not isinstance(action_models, ActionModels):
             raise TypeError(f"action_models must be an ActionModels, got {type(action_models).__name__}")
         self.action_models = action_models
-        self.error_kwargs = {
-            "state_scale": torch.as_tensor(state_scale, dtype=torch.float32),
-            "reward_scale": float(reward_scale),
-            "angle_dims": action_models.angle_dims,
-        }
+        scale = torch.as_tensor(state_scale, dtype=torch.float32)
+        self.reward_scale = float(reward_scale)
         self.max_prediction_error = float(max_prediction_error)
         if not self.max_prediction_error > 0 or self.max_prediction_error == float("inf"):
             raise ValueError(f"max_prediction_error must be positive and finite, got {max_prediction_error!r}")
-        if (self.error_kwargs["state_scale"] <= 0).any() or not self.error_kwargs["reward_scale"] > 0:
+        if not torch.isfinite(scale).all() or (scale <= 0).any() or not 0 < self.reward_scale < float("inf"):
             raise ValueError(f"state_scale and reward_scale must be positive, got {state_scale!r}, {reward_scale!r}")
+        self.register_buffer("state_scale", scale)  # σ_s: moves with the module
         self._init_keys()
 
     def _sync_keys(self) -> None:
@@ -119,52 +119,58 @@ class ModelJacobianExplainer(_KeyedTransform):
         F._check_finite(observation=observation, next_observation=next_observation, reward=reward)
         pred_obs, pred_rew, jac, rho = self.action_models.explain(observation, action)
         accuracy = F.one_step_accuracy(
-            (pred_obs, pred_rew), (next_observation, reward), self.max_prediction_error, **self.error_kwargs
+            (pred_obs, pred_rew),
+            (next_observation, reward),
+            self.max_prediction_error,
+            state_scale=self.state_scale,
+            reward_scale=self.reward_scale,
+            angle_dims=self.action_models.angle_dims,
         )
         return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.explain(*(self._get(tensordict, key) for key in self.in_keys))
+        inputs = [self._get(tensordict, key) for key in self.in_keys]
+        mask = _valid_steps(tensordict)
+        if mask is None:
+            out = self.explain(*inputs)
+        else:  # padded steps carry no transition: explain the valid ones, placeholders elsewhere
+            out = self._placeholders(inputs[0])
+            for key, value in self.explain(*(x[mask] for x in inputs)).items():
+                out[key][mask] = value
         for key, value in out.items():
             tensordict.set(key, value)
         return tensordict
 
-    # A replay buffer's inverted transform (and a Compose around it) calls `_call` on whole
-    # transitions; in an env, `_step` below is used instead.
-    _call = forward
+    _call = forward  # what a Compose around it calls on trajectories and replay-buffer data
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        k = self.tensor_keys
-        out = self.explain(
-            self._get(tensordict, k.observation),
-            self._get(tensordict, k.action),
-            self._get(next_tensordict, k.observation),
-            self._get(next_tensordict, k.reward),
-        )
-        for key, value in out.items():
-            next_tensordict.set(key, value)
-        return next_tensordict
+    def _placeholders(self, observation: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+        """``ŝ = s``, ``c = 0`` and zeros, for steps with no transition to explain."""
+        dtype, d, lead = self.action_models.in_mean.dtype, self.action_models.obs_dim, observation.shape[:-1]
+        shapes = ((d,), (1,), (d, d), (d,), (1,))
+        out = {key: observation.new_zeros(*lead, *shape, dtype=dtype) for key, shape in zip(self.out_keys, shapes)}
+        out[self.tensor_keys.predicted_observation] = observation.to(dtype).clone()
+        return out
 
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        obs = self._get(tensordict_reset, self.tensor_keys.observation)
-        dtype, d = self.action_models.in_mean.dtype, self.action_models.obs_dim
-        lead = obs.shape[:-1]
-        zeros = {key: obs.new_zeros(*lead, *shape, dtype=dtype) for key, shape in zip(self.out_keys, self._shapes(d))}
-        zeros[self.tensor_keys.predicted_observation] = obs.to(dtype).clone()
-        for key, value in zeros.items():
-            tensordict_reset.set(key, value)
-        return tensordict_reset
+    _IN_ENV = (
+        "ModelJacobianExplainer cannot run inside an env: TorchRL carries a step's next entries to the root of "
+        "the following step, so the root would hold the previous step's explanation. Explain the collected "
+        "rollout instead (explainer(rollout)), or on replay-buffer writes (rb.append_transform(explainer, "
+        "invert=True))"
+    )
 
-    @staticmethod
-    def _shapes(d: int) -> tuple[tuple[int, ...], ...]:
-        return (d,), (1,), (d, d), (d,), (1,)
+    def set_container(self, container) -> None:
+        if _in_env(container):
+            raise RuntimeError(self._IN_ENV)
+        super().set_container(container)
 
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        d, dtype = self.action_models.obs_dim, self.action_models.in_mean.dtype
-        batch = observation_spec.shape
-        for key, shape in zip(self.out_keys, self._shapes(d)):
-            observation_spec[key] = Unbounded(shape=(*batch, *shape), dtype=dtype, device=observation_spec.device)
-        return observation_spec
+    def _step(self, tensordict, next_tensordict):
+        raise RuntimeError(self._IN_ENV)
+
+    def _reset(self, tensordict, tensordict_reset):
+        raise RuntimeError(self._IN_ENV)
+
+    def transform_observation_spec(self, observation_spec):
+        raise RuntimeError(self._IN_ENV)
 
 
 class AccuracyWeighting(_KeyedTransform):
@@ -174,9 +180,13 @@ class AccuracyWeighting(_KeyedTransform):
     ``mode="uniform"``: ``C_t = 1`` (slopes always trusted, the paper's Fig. 4b);
     ``mode="none"``: ``C_t = 0`` (slopes unused: purely inductive learning).
 
-    It needs the future of every step, so it runs on collected trajectories and replay buffers
-    (``[*B, T]`` with time last, or a flat ``"cat"`` batch delimited by ``("next", "done")``),
-    not inside an env.
+    LOB* needs the future of every step to the end of its episode, so it runs on whole episodes:
+    collected trajectories (``[*B, T]`` with time last, padded ones masked by
+    ``("collector", "mask")``, or a flat ``"cat"`` batch delimited by ``("next", "done")``) and
+    replay buffers at write time (``rb.append_transform(weighting, invert=True)``). Data whose
+    last step is not the end of an episode (a sampled slice, a batch cut by
+    ``frames_per_batch``) is refused: the product would stop at the end of the data, not of
+    the episode. Not inside an env. ``"uniform"`` and ``"none"`` need no future and run anywhere.
     """
 
     MODES = ("lob", "uniform", "none")
@@ -203,12 +213,48 @@ class AccuracyWeighting(_KeyedTransform):
         k = self.tensor_keys
         accuracy = self._get(tensordict, k.accuracy)
         if self.mode == "lob":
-            done = self._get(tensordict, ("next", k.done))
-            weight = F.n_step_accuracy(accuracy, done, time_dim=_time_dim(tensordict) - tensordict.ndim - 1)
+            time_dim = _time_dim(tensordict) - tensordict.ndim - 1
+            done = self._get(tensordict, ("next", k.done)).bool()
+            mask = _valid_steps(tensordict)
+            if mask is not None:  # padded steps: outside every episode, weight 0
+                mask = mask.unsqueeze(-1)
+                accuracy, done = torch.where(mask, accuracy, torch.zeros_like(accuracy)), done | ~mask
+            self._require_whole_episodes(tensordict, done, mask, time_dim)
+            weight = F.n_step_accuracy(accuracy, done, time_dim=time_dim)
         else:
             weight = torch.full_like(accuracy, 1.0 if self.mode == "uniform" else 0.0)
         tensordict.set(k.slope_weight, weight)
         return tensordict
+
+    _NOT_WHOLE = (
+        "AccuracyWeighting('lob') needs whole episodes, and got {what}: C_t is a product to the end of the "
+        "episode, which a sampled slice or a batch cut by frames_per_batch does not hold. Weight collected "
+        "episodes, or on replay-buffer writes (rb.append_transform(weighting, invert=True)), not as a sampling "
+        "transform"
+    )
+
+    def _require_whole_episodes(self, tensordict, done: torch.Tensor, mask, time_dim: int) -> None:
+        """Refuses replay-buffer samples (they carry the ``"index"`` TorchRL writes), data whose last
+        valid step in a row is not ``done``, and trajectory ids that change without a ``done``."""
+        if "index" in tensordict.keys():
+            raise RuntimeError(self._NOT_WHOLE.format(what="a replay-buffer sample"))
+        if done.shape[time_dim] == 0:
+            return
+        valid = torch.ones_like(done) if mask is None else mask
+        nxt = torch.cat(
+            [valid.narrow(time_dim, 1, valid.shape[time_dim] - 1), torch.zeros_like(valid.narrow(time_dim, 0, 1))],
+            time_dim,
+        )
+        if not done[valid & ~nxt].all():  # the last valid step of every row
+            raise RuntimeError(self._NOT_WHOLE.format(what="data in which an episode runs off the end"))
+        ids = tensordict.get(keys.TRAJ_IDS, None)
+        if ids is not None:
+            ids = ids.reshape(done.shape)
+            changes = ids.narrow(time_dim, 1, ids.shape[time_dim] - 1) != ids.narrow(
+                time_dim, 0, ids.shape[time_dim] - 1
+            )
+            if not done.narrow(time_dim, 0, ids.shape[time_dim] - 1)[changes].all():
+                raise RuntimeError(self._NOT_WHOLE.format(what="a trajectory that ends without done"))
 
     _IN_ENV = (
         "AccuracyWeighting needs whole episodes: apply it to collected trajectories or a replay buffer, "
@@ -231,3 +277,20 @@ def _time_dim(tensordict: TensorDictBase) -> int:
         if "time" in names:
             return names.index("time")
     return tensordict.ndim - 1
+
+
+def _in_env(container) -> bool:
+    """Whether a transform placed in ``container`` would run inside an env."""
+    while isinstance(container, Compose):
+        ref = container.__dict__.get("_container")
+        container = ref() if ref is not None else None
+    return isinstance(container, EnvBase)
+
+
+def _valid_steps(tensordict: TensorDictBase) -> torch.Tensor | None:
+    """The padded-batch mask ``[*B]`` a TorchRL collector or ``SliceSampler`` writes, if any."""
+    mask = tensordict.get(keys.COLLECTOR_MASK, None)
+    if mask is None:
+        return None
+    mask = mask.bool()
+    return mask.squeeze(-1) if mask.shape == (*tensordict.shape, 1) else mask

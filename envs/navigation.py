@@ -345,9 +345,10 @@ class Navigation(base.Task):
         return collections.OrderedDict(observation=view.astype(np.float32))
 
     def get_reward(self, physics):
+        # float32, as reward_spec says (a Python float would validate as float64)
         if physics.touched() is not None:
-            return -1.0
-        return 1.0 if self._reached else 0.0
+            return np.float32(-1.0)
+        return np.float32(1.0 if self._reached else 0.0)
 
     def get_termination(self, physics):
         if physics.touched() is not None or self._reached:

@@ -143,7 +143,7 @@ def test_test_starts_fixed_free_and_distinct():
     assert ARENA.is_free(a[:, :2]).all() and not ARENA.in_goal(a[:, :2]).any()
     assert not np.array_equal(a, nav.test_starts(100, seed=1))
     val = nav.validation_starts(100, seed=0)
-    assert not np.isin(a, val).any()
+    assert np.linalg.norm(a[:, None] - val[None], axis=-1).min() > 1e-6  # no start is shared
     # training starts of a seeded env are not the test set
     env = make_env(seed=0)
     train = []
@@ -151,7 +151,7 @@ def test_test_starts_fixed_free_and_distinct():
         env.reset()
         train.append(env.physics.agent_pose())
     train = np.stack(train)
-    assert not np.isin(train[:, :2], a[:, :2]).any()
+    assert np.linalg.norm(train[:, None, :2] - a[None, :, :2], axis=-1).min() > 1e-6
 
 
 @pytest.mark.parametrize(
@@ -210,3 +210,25 @@ def test_position_jacobian_matches_finite_differences():
         step[k] = eps
         diff = (ARENA.local_view(poses + step) - ARENA.local_view(poses - step)) / (2 * eps)
         np.testing.assert_allclose(jac[..., k], diff, atol=1e-5)
+
+
+def test_every_timestep_validates_against_the_tasks_own_specs():
+    # reset, ordinary steps, a terminal step (contact or goal) and a truncated one (step limit)
+    seen = set()
+    for seed in range(6):
+        env = nav.reach(random=seed, step_limit=8)
+        specs = env.observation_spec(), env.reward_spec(), env.discount_spec(), env.action_spec()
+        rng = np.random.default_rng(seed)
+        ts = env.reset()
+        while True:
+            specs[0]["observation"].validate(ts.observation["observation"])
+            if not ts.first():
+                specs[1].validate(ts.reward)
+                specs[2].validate(ts.discount)
+            if ts.last():
+                seen.add("terminal" if ts.discount == 0 else "truncated")
+                break
+            action = specs[3].dtype.type(rng.integers(5))
+            specs[3].validate(action)
+            ts = env.step(action)
+    assert seen == {"terminal", "truncated"}

@@ -53,10 +53,11 @@ def test_terminal_step_is_the_reward_slope():
 # ---------------------------------------------------------------- equivalence with autograd
 
 
-def random_theory(d=3, seed=0) -> ActionModels:
-    """A random nonlinear (tanh) model with non-trivial normalisers, in float64."""
+def random_theory(d=3, seed=0, angle_dims=()) -> ActionModels:
+    """A random nonlinear (tanh) model with non-trivial normalisers, in float64; entries in
+    ``angle_dims`` are bearings (encoded as cos, sin; the next one wrapped to (−π, π])."""
     torch.manual_seed(seed)
-    models = ActionModels(d, 3, hidden=8).double()
+    models = ActionModels(d, 3, hidden=8, angle_dims=angle_dims).double()
     with torch.no_grad():
         models.in_mean.normal_(0, 0.3)
         models.out_std.uniform_(0.2, 0.5)
@@ -106,11 +107,13 @@ def next_value_grads(q, states):
     return value.detach(), best, grad
 
 
+@pytest.mark.parametrize("angle_dims", [(), (1,)])
 @pytest.mark.parametrize("terminal", [True, False])
-def test_lambda_one_equals_autograd_through_the_unrolled_model(terminal):
+def test_lambda_one_equals_autograd_through_the_unrolled_model(terminal, angle_dims):
     # The test of record (DESIGN E5): with λ = 1 and a terminal end, ∇̂_0 is the derivative of
-    # Σ_t γ^t r̂_t through M_{a_{T-1}} ∘ … ∘ M_{a_0}.
-    models, gamma, actions = random_theory(), 0.8, [0, 2, 1, 1, 0, 2]
+    # Σ_t γ^t r̂_t through M_{a_{T-1}} ∘ … ∘ M_{a_0}; with a bearing among the state entries too
+    # (the task's case: its encoding and wrap enter the Jacobians).
+    models, gamma, actions = random_theory(angle_dims=angle_dims), 0.8, [0, 2, 1, 1, 0, 2]
     s0 = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
     _, jac, rho = model_trajectory(models, s0, actions)
     T = len(actions)
@@ -142,10 +145,11 @@ def test_lambda_one_equals_autograd_through_the_unrolled_model(terminal):
         torch.testing.assert_close(slope[0], torch.func.grad(with_bootstrap)(s0))
 
 
+@pytest.mark.parametrize("angle_dims", [(), (0, 2)])
 @pytest.mark.parametrize("lmbda", [0.0, 0.3, 0.7, 1.0])
 @pytest.mark.parametrize("terminal", [True, False])
-def test_general_lambda_equals_autograd_through_the_recursive_target(lmbda, terminal):
-    models, q, gamma, actions = random_theory(seed=2), q_network(), 0.8, [1, 0, 2, 2, 1]
+def test_general_lambda_equals_autograd_through_the_recursive_target(lmbda, terminal, angle_dims):
+    models, q, gamma, actions = random_theory(seed=2, angle_dims=angle_dims), q_network(), 0.8, [1, 0, 2, 2, 1]
     s0 = torch.tensor([-0.4, 0.1, 0.7], dtype=torch.float64)
     states, jac, rho = model_trajectory(models, s0, actions)
     _, best, g = next_value_grads(q, states)

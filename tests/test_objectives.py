@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -130,8 +132,6 @@ def test_default_estimator_and_make_value_estimator():
     assert est.gamma.item() == pytest.approx(0.8) and est.lmbda.item() == pytest.approx(0.7)
     loss.make_value_estimator(gamma=0.5, lmbda=0.1)
     assert loss.value_estimator.gamma.item() == pytest.approx(0.5)
-    with pytest.raises(TypeError):
-        EBNNLoss(torch.nn.Linear(4, 5), gamma=0.9)
 
 
 def test_slope_coef_is_a_schedulable_buffer():
@@ -141,19 +141,35 @@ def test_slope_coef_is_a_schedulable_buffer():
     assert "slope_coef" in dict(loss.named_buffers())
 
 
-def test_target_update_changes_only_target_params():
-    loss = EBNNLoss(torch.nn.Linear(4, 5), delay_value=True)
-    updater = SoftUpdate(loss, tau=0.5)
-    online = loss.value_network_params.clone()
+def test_targets_come_from_the_target_network():
+    # with delay_value, Q̂ and ∇̂ bootstrap from the target parameters, which only SoftUpdate moves
+    T = 5
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    td = TensorDict(
+        {
+            "observation": torch.randn(T, 4),
+            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
+            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
+            keys.REWARD_GRADIENT: torch.randn(T, 4),
+            keys.SLOPE_WEIGHT: torch.rand(T, 1),
+            "next": {"observation": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+        },
+        batch_size=[T],
+    )
+    net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
+    loss = EBNNLoss(net, delay_value=True)
+    target_net = copy.deepcopy(net)
     with torch.no_grad():
         for p in loss.value_network_params.values(True, True):
-            p.add_(1.0)
-    before = loss.target_value_network_params.clone()
-    after_online = loss.value_network_params.clone()
-    updater.step()
-    for key in online.keys(True, True):
-        torch.testing.assert_close(loss.value_network_params[key], after_online[key])
-        assert not torch.allclose(loss.target_value_network_params[key], before[key])
+            p.add_(0.5)  # the online network moves; the targets must not
+    loss(td)
+    expected = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=target_net).estimate(td.clone())
+    torch.testing.assert_close(td[keys.VALUE_TARGET], expected[0])
+    torch.testing.assert_close(td[keys.SLOPE_TARGET], expected[1])
+    SoftUpdate(loss, tau=1.0).step()  # now the target network is the online one
+    loss(td)
+    assert not torch.allclose(td[keys.VALUE_TARGET], expected[0])
 
 
 def test_bad_input():

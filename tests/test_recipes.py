@@ -59,7 +59,8 @@ def local_run(tmp_path_factory, theory_dir):
 def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     rows = metrics(local_run)
     assert [int(r["episode"]) for r in rows] == [0, 2, 4, 6]
-    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in rows)
+    # a success rate over the 20 test starts is a count of them: k / 20
+    assert all(abs(float(r["success_rate"]) * 20 - round(float(r["success_rate"]) * 20)) < 1e-9 for r in rows)
     steps = int(rows[-1]["env_steps"])
     rrd = local_run / "ebnn.rrd"
     assert subprocess.run([rerun_cli(), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0

@@ -103,3 +103,38 @@ def test_log_explanation_contents(tmp_path):
     rows = [row for c in arrows for row in c.to_record_batch().column("Arrows2D:vectors").to_pylist()]
     vectors = np.concatenate([np.array(row) for row in rows])
     assert vectors.shape == (2 * T, 2) and np.isfinite(vectors).all()
+
+
+def columns(path, entity) -> dict[str, list]:
+    """Every column of ``entity``'s rows, concatenated over its chunks."""
+    out = collections.defaultdict(list)
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            n = chunk.num_rows
+            for name in {*out, *batch.schema.names}:
+                out[name] += batch.column(name).to_pylist() if name in batch.schema.names else [None] * n
+    return out
+
+
+def test_the_torchrl_logger_contract(tmp_path):
+    logger = RerunLogger("run", str(tmp_path))
+    logger.log_scalar("loss", 0.5, step=7)  # its step must not stick to the rows logged after it
+    episode = dict(to_world=ARENA.pose_from_local_view, position_jacobian=ARENA.position_jacobian)
+    log_explanation(logger.recording, explained_episode(), index=1, first_step=0, **episode)
+    clip = torch.randint(0, 255, (1, 2, 3, 4, 4), dtype=torch.uint8)
+    logger.log_video("rollout", clip, step=0)
+    logger.log_video("rollout", clip, step=5)  # a second clip, at another step: both are kept
+    logger.log_histogram("errors", np.arange(10.0), bins=5, step=2)
+    logger.log_metrics({"a": 1.0, "b": 2.0}, step=3)
+    logger.shutdown()
+    path = tmp_path / "run.rrd"
+    assert verify(path).returncode == 0
+    assert columns(path, "/metrics/loss")["update"] == [7]
+    assert set(columns(path, "/explanation/accuracy").get("update", [None])) == {None}  # main: 7 on every row
+    video = columns(path, "/videos/rollout")
+    assert list(zip(video["update"], video["frame"])) == [(0, 0), (0, 1), (5, 0), (5, 1)]  # main: 2 rows, no step
+    histogram = columns(path, "/histograms/errors")
+    assert histogram["BarChart:abscissa"][0][0]["buffer"] == pytest.approx([0.0, 1.8, 3.6, 5.4, 7.2])  # left edges
+    assert histogram["BarChart:widths"][0] == pytest.approx([1.8] * 5)
+    assert columns(path, "/metrics/a")["update"] == [3] and columns(path, "/metrics/b")["update"] == [3]

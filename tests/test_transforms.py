@@ -10,7 +10,6 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, StepCounter, TransformedEnv
-from torchrl.envs.utils import check_env_specs
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
@@ -56,15 +55,15 @@ def test_direct_call_on_a_trajectory(theory, episodes):
     assert ((td[keys.ACCURACY] >= 0) & (td[keys.ACCURACY] <= 1)).all()
 
 
-def test_in_an_env_and_in_a_compose(theory):
-    for transform in (explainer(theory), Compose(StepCounter(), explainer(theory))):
-        env = TransformedEnv(make_env(seed=2), transform)
-        check_env_specs(env)
-        rollout = env.rollout(20, break_when_any_done=False)
-        # the explanation of step t is written with s_{t+1}, under ("next", "ebnn", ...)
-        nxt = rollout["next"]
-        for key, value in zip(keys.EXPLANATION, expected_explanation(theory, rollout)):
-            torch.testing.assert_close(nxt[key], value)
+def test_in_an_env_it_is_refused_not_shifted(theory):
+    # in an env the root keys at step t would hold the explanation of step t - 1 (TorchRL carries
+    # next entries to the root): refused at once, alone or inside a Compose
+    for transform in (lambda: explainer(theory), lambda: Compose(StepCounter(), explainer(theory))):
+        with pytest.raises(RuntimeError, match="cannot run inside an env"):
+            TransformedEnv(make_env(seed=2), transform()).rollout(5)
+    env = TransformedEnv(make_env(seed=2))
+    with pytest.raises(RuntimeError, match="cannot run inside an env"):
+        env.append_transform(explainer(theory))
 
 
 def test_explainer_and_weighting_in_a_compose_on_a_trajectory(theory, episodes):

@@ -1,0 +1,118 @@
+"""Every module moves whole with .to() (no tensor left in a plain attribute), computes in a second
+dtype, and the explainer, estimator and loss run under torch.compile (CPU)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from ebnn_rl import functional as F
+from ebnn_rl import keys
+from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
+from ebnn_rl.instance_q import LocalQuadraticQ
+from ebnn_rl.models import ActionModels
+from ebnn_rl.objectives import EBNNLoss
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+
+
+def q_net():
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5))
+
+
+def episode(T=8, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    return TensorDict(
+        {
+            "observation": torch.randn(T, 4, generator=gen),
+            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
+            "next": {"observation": torch.randn(T, 4, generator=gen), "reward": torch.randn(T, 1, generator=gen),
+                     "done": done, "terminated": done},
+        },
+        [T],
+    )  # fmt: skip
+
+
+def modules():
+    theory = ActionModels(4, 5, 12, angle_dims=(1, 3))
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3))
+    q.add(torch.randn(20, 4), torch.arange(20) % 5, torch.randn(20, 1), torch.randn(20, 4), torch.rand(20, 1))
+    return {
+        "ActionModels": theory,
+        "ModelJacobianExplainer": ModelJacobianExplainer(theory, max_prediction_error=1.0, state_scale=0.5),
+        "AccuracyWeighting": AccuracyWeighting("lob"),
+        "TDLambdaSlopeEstimator": TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net()),
+        "EBNNLoss": EBNNLoss(q_net()),
+        "LocalQuadraticQ": q,
+    }
+
+
+def stray_tensors(module: torch.nn.Module) -> list[str]:
+    """Tensors a module holds outside its parameters and buffers: ``.to()`` would leave them behind."""
+    out = []
+    for path, m in module.named_modules():
+        for name, value in vars(m).items():
+            values = value.values() if isinstance(value, dict) and not name.startswith("_") else [value]
+            if any(isinstance(v, torch.Tensor) and not isinstance(v, torch.nn.Parameter) for v in values):
+                out.append(f"{path}.{name}")
+    return out
+
+
+@pytest.mark.parametrize("name", list(modules()))
+def test_to_moves_every_tensor(name):
+    module = modules()[name]
+    assert stray_tensors(module) == []  # main: the explainer's state_scale, LocalQuadraticQ's memory
+    module.to(torch.float64)
+    assert all(t.dtype == torch.float64 for t in [*module.parameters(), *module.buffers()] if t.is_floating_point())
+    module.to("meta")
+    assert all(t.device.type == "meta" for t in [*module.parameters(), *module.buffers()])
+
+
+def test_float64_end_to_end():
+    theory = ActionModels(4, 5, 12, angle_dims=(1, 3)).double()
+    td = episode().apply(lambda x: x.double() if x.is_floating_point() else x)
+    td = AccuracyWeighting("lob")(ModelJacobianExplainer(theory, max_prediction_error=1.0).double()(td))
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3)).double()
+    q.add(td["observation"], td["action"], torch.zeros(8, 1), torch.zeros(8, 4), torch.ones(8, 1))
+    TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q.as_value_network())(td)
+    assert td[keys.MODEL_JACOBIAN].dtype == td[keys.SLOPE_TARGET].dtype == q.states.dtype == torch.float64
+
+
+def test_value_checks_follow_the_switch():
+    bad = episode()
+    bad["next", "observation"][2, 0] = float("nan")
+    explainer = ModelJacobianExplainer(ActionModels(4, 5, 12, angle_dims=(1, 3)), max_prediction_error=1.0)
+    with pytest.raises(ValueError, match="next_observation has NaN"):
+        explainer(bad.clone())  # the default checks CPU tensors: no device sync to pay
+    with F.value_checks("never"):
+        assert torch.isnan(explainer(bad.clone())[keys.ACCURACY]).any()
+    with pytest.raises(ValueError, match="mode must be one of"), F.value_checks("sometimes"):
+        pass
+
+
+def test_explainer_estimator_and_loss_run_under_torch_compile():
+    torch._dynamo.reset()
+    theory = ActionModels(4, 5, 12, angle_dims=(1, 3))
+    explainer = ModelJacobianExplainer(theory, max_prediction_error=1.0)
+    td = episode()
+    inputs = (td["observation"], td["action"], td["next", "observation"], td["next", "reward"])
+    compiled = torch.compile(explainer.explain)(*inputs)
+    for key, value in explainer.explain(*inputs).items():
+        torch.testing.assert_close(compiled[key], value)
+    td = AccuracyWeighting("lob")(explainer(td))
+    estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())
+    torch.testing.assert_close(torch.compile(estimator.estimate)(td), estimator.estimate(td))
+    estimator(td)
+    for weighting, backend in (("none", "inductor"), ("lob", "eager")):
+        # Tangent Prop differentiates through an input gradient (double backward), which PyTorch's
+        # aot_autograd does not support yet: the slope loss is compiled by dynamo with the eager backend
+        loss = EBNNLoss(q_net(), weighting=weighting, delay_value=False)
+        loss.make_value_estimator(PrecomputedTargets())
+        out, ref = torch.compile(loss, backend=backend)(td.clone()), loss(td.clone())
+        torch.testing.assert_close(out["loss_value"], ref["loss_value"])
+        torch.testing.assert_close(out["loss_slope"], ref["loss_slope"])
+        (out["loss_value"] + out["loss_slope"]).backward()
+        assert all(p.grad is not None for p in loss.value_network_params.values(True, True))

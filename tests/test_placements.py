@@ -1,0 +1,126 @@
+"""The places a TorchRL user puts EBNN's modules, each tested as a whole pipeline
+(placement -> weighting -> estimator -> loss) against explaining each collected episode alone."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+from torchrl.envs import Compose
+
+from ebnn_rl import keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
+from ebnn_rl.models import ActionModels
+from ebnn_rl.objectives import EBNNLoss
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+from envs.torchrl_env import make_env
+from envs.transitions import collect_transitions
+
+
+@pytest.fixture(scope="module")
+def theory():
+    return ActionModels(4, 5, 12, angle_dims=(1, 3)).fit(collect_transitions(300, seed=0), steps=400)
+
+
+@pytest.fixture(scope="module")
+def q_net():
+    torch.manual_seed(0)
+    return torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5))
+
+
+def explain(theory):
+    return Compose(ModelJacobianExplainer(theory, max_prediction_error=0.5), AccuracyWeighting("lob"))
+
+
+def targets(td, q_net):
+    return TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net)(td)
+
+
+def reference(theory, q_net, episodes):
+    """Each episode explained, weighted and targeted alone."""
+    return [targets(explain(theory)(ep.clone()), q_net) for ep in episodes]
+
+
+def split_episodes(flat):
+    ends = flat["next", "done"].squeeze(-1).nonzero().squeeze(-1).tolist()
+    starts = [0, *(e + 1 for e in ends[:-1])]
+    return [flat[s : e + 1] for s, e in zip(starts, ends)]
+
+
+def assert_same(got, want):
+    for key in (keys.ACCURACY, keys.SLOPE_WEIGHT, keys.VALUE_TARGET, keys.SLOPE_TARGET, keys.MODEL_JACOBIAN):
+        torch.testing.assert_close(got[key], want[key], msg=f"{key}")
+
+
+def test_padded_collector_batches_equal_each_episode_alone(theory, q_net):
+    collector = Collector(lambda: make_env(seed=3), None, frames_per_batch=60, trajs_per_batch=4, total_frames=-1)
+    batch = next(iter(collector))  # [4, T] padded, with ("collector", "mask")
+    collector.shutdown()
+    mask = batch[keys.COLLECTOR_MASK]
+    assert batch.ndim == 2 and not mask.all(), "the batch should hold padding"
+    out = targets(explain(theory)(batch.clone()), q_net)  # main: "action ... is not one-hot"
+    for row, want in zip(out, reference(theory, q_net, [batch[i][mask[i]] for i in range(len(batch))])):
+        assert_same(row[: len(want)], want)
+        assert (row[keys.SLOPE_WEIGHT][len(want) :] == 0).all()  # padded steps are never trusted
+    loss = EBNNLoss(q_net, delay_value=False)
+    padded = loss(out)
+    valid = torch.cat([out[i][mask[i]] for i in range(len(out))])
+    alone = EBNNLoss(q_net, delay_value=False)(valid.exclude(keys.COLLECTOR_MASK))
+    torch.testing.assert_close(padded["loss_value"], alone["loss_value"])
+    torch.testing.assert_close(padded["loss_slope"], alone["loss_slope"])
+
+
+def test_replay_buffer_write_equals_each_episode_alone(theory, q_net):
+    collector = Collector(
+        lambda: make_env(seed=4), None, frames_per_batch=60, trajs_per_batch=4, traj_format="cat", total_frames=-1
+    )
+    flat = next(iter(collector))
+    collector.shutdown()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    rb.append_transform(explain(theory), invert=True)
+    rb.extend(flat.clone())
+    stored = targets(rb[: len(rb)], q_net)
+    for got, want in zip(split_episodes(stored), reference(theory, q_net, split_episodes(flat))):
+        assert_same(got, want)
+
+
+def test_weighting_as_a_sampling_transform_is_refused_not_sliced(theory):
+    collector = Collector(
+        lambda: make_env(seed=5), None, frames_per_batch=80, trajs_per_batch=4, traj_format="cat", total_frames=-1
+    )
+    flat = next(iter(collector))
+    collector.shutdown()
+    sampler = SliceSampler(slice_len=3, traj_key=("collector", "traj_ids"), strict_length=False)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(1000), sampler=sampler, batch_size=12, transform=explain(theory)
+    )
+    rb.extend(flat)
+    with pytest.raises(RuntimeError, match="a replay-buffer sample"):  # main: C_t multiplied to the end of the slice
+        rb.sample()
+    # the explainer alone needs nothing but each transition: at sample time it gives the same numbers
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(1000),
+        sampler=sampler,
+        batch_size=12,
+        transform=ModelJacobianExplainer(theory, max_prediction_error=0.5),
+    )
+    rb.extend(flat)
+    sample = rb.sample()
+    alone = ModelJacobianExplainer(theory, max_prediction_error=0.5)(sample.exclude(*keys.EXPLANATION))
+    torch.testing.assert_close(sample[keys.MODEL_JACOBIAN], alone[keys.MODEL_JACOBIAN])
+
+
+def test_a_batch_cut_mid_episode_is_refused():
+    weighting = AccuracyWeighting("lob")
+    data = TensorDict(
+        {keys.ACCURACY: torch.full((6, 1), 0.5), "next": {"done": torch.zeros(6, 1, dtype=torch.bool)}}, [6]
+    )
+    with pytest.raises(RuntimeError, match="runs off the end"):
+        weighting(data)
+    data["next", "done"][-1] = True
+    assert weighting(data)[keys.SLOPE_WEIGHT][0].item() == pytest.approx(0.5**6)
+    data[keys.TRAJ_IDS] = torch.tensor([0, 0, 0, 1, 1, 1])  # a new trajectory begins where none ended
+    with pytest.raises(RuntimeError, match="ends without done"):
+        weighting(data)
