@@ -123,7 +123,9 @@ class ActionModels(nn.Module):
         beside the values. A linear layer maps them without its bias; ``tanh`` multiplies them
         by ``1 − h²``. The samples are grouped by action (one stable sort), so each action's
         network is a few dense matrix products over its own samples: a loop over the ``A``
-        actions, none over samples, and no work spent on the other actions' weights. The first
+        actions, none over samples, and no work spent on the other actions' weights. With one
+        hidden layer (the paper's networks) the tangents are in closed form
+        (:meth:`_one_hidden_layer`); deeper networks carry them layer by layer. The first
         layer's tangents come from the encoding's sparse derivative (``∂x_j/∂s_j = 1`` for a
         distance, ``∂cos θ/∂θ = −sin θ`` and ``∂sin θ/∂θ = cos θ`` for an angle). Returns
         outputs ``[N, d + 1]`` (normalised, or in raw units with ``denormalise``) and, with
@@ -133,17 +135,31 @@ class ActionModels(nn.Module):
         order = torch.argsort(index, stable=True)
         counts = torch.bincount(index, minlength=self.num_actions).tolist()
         layers = self._layers(denormalise)
-        values, slopes = [], []
+        sine_rows = None
         if tangents:  # ∂(encoding)/∂s_j: the cosine's row (or the distance's) and the sine's row
             w0 = layers[0][0]
             sine_rows = torch.zeros_like(w0[:, :d])
             sine_rows[:, list(self.angle_dims)] = w0[:, d:]
-        for a, obs in enumerate(observation[order].split(counts)):
+        blocks = observation[order].split(counts)
+        if tangents and len(layers) == 2:
+            values, slopes = self._one_hidden_layer(blocks, layers, sine_rows)
+        else:
+            values, slopes = self._through_layers(blocks, layers, sine_rows)
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(n, device=order.device)
+        value = torch.cat(values)[inverse]
+        return value, (torch.cat(slopes)[inverse] if tangents else None)
+
+    def _through_layers(self, blocks, layers, sine_rows):
+        """Values (and, given ``sine_rows``, tangents) of each action's block, layer by layer."""
+        d = self.obs_dim
+        values, slopes = [], []
+        for a, obs in enumerate(blocks):
             value, tangent = self.encode(obs), None
             for i, (w, b) in enumerate(layers):
                 if tangent is not None:
                     tangent = tangent @ w[a]
-                elif tangents:  # first layer: ∂x/∂s_j = 1 (distance), −sin θ and cos θ (angle)
+                elif sine_rows is not None:  # first layer: ∂x/∂s_j = 1 (distance), −sin θ and cos θ (angle)
                     slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs)).unsqueeze(-1)
                     cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs)).unsqueeze(-1)
                     tangent = torch.addcmul(slope * w[a, :d], cos, sine_rows[a])
@@ -154,10 +170,26 @@ class ActionModels(nn.Module):
                         tangent.mul_(1 - value.square().unsqueeze(1))
             values.append(value)
             slopes.append(tangent)
-        inverse = torch.empty_like(order)
-        inverse[order] = torch.arange(n, device=order.device)
-        value = torch.cat(values)[inverse]
-        return value, (torch.cat(slopes)[inverse] if tangents else None)
+        return values, slopes
+
+    def _one_hidden_layer(self, blocks, layers, sine_rows):
+        """Values and tangents through one hidden layer (the paper's networks) in closed form:
+        ``∂out_o/∂s_j = slope_j Σ_h g_h W0[j, h] W1[h, o] + cos_j Σ_h g_h S[j, h] W1[h, o]`` with
+        ``g = 1 − h²``, so each action's tangents are one product of ``g [n, H]`` with the
+        precomputed ``[H, 2 d (d + 1)]`` weight products, not ``d`` tangent rows through the layer."""
+        (w0, b0), (w1, b1) = layers
+        d, out = self.obs_dim, w1.shape[-1]
+        pairs = torch.cat([w0[:, :d, :, None] * w1[:, None], sine_rows[..., None] * w1[:, None]], dim=1)
+        pairs = pairs.permute(0, 2, 1, 3).reshape(self.num_actions, w1.shape[1], 2 * d * out)  # [A, H, 2 d o]
+        values, slopes = [], []
+        for a, obs in enumerate(blocks):
+            hidden = torch.tanh(torch.addmm(b0[a], self.encode(obs), w0[a]))
+            values.append(torch.addmm(b1[a], hidden, w1[a]))
+            through = ((1 - hidden.square()) @ pairs[a]).view(len(obs), 2, d, out)
+            slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs)).unsqueeze(-1)
+            cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs)).unsqueeze(-1)
+            slopes.append(torch.addcmul(slope * through[:, 0], cos, through[:, 1]))
+        return values, slopes
 
     def _check(self, observation: torch.Tensor) -> None:
         if observation.shape[-1:] != (self.obs_dim,):

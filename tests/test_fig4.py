@@ -93,6 +93,7 @@ def test_mismatched_evaluation_grids_are_refused(synthetic):
         R.group(runs)
 
 
+@pytest.mark.slow
 def test_quick_sweep_end_to_end(tmp_path):
     """Two theories, one seed, a few episodes: the joblib launcher, then the aggregation."""
     theories, sweep = tmp_path / "theories", tmp_path / "multirun"

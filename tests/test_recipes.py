@@ -18,6 +18,7 @@ from rerun.chunk import RrdReader
 
 from recipes.recording import rerun_cli
 
+pytestmark = pytest.mark.slow  # every test here runs the recipe in subprocesses
 ROOT = Path(__file__).resolve().parents[1]
 # a small theory, trained once for the whole module into its own folder
 THEORY = ["theory.steps=300", "theory.held_out_per_action=200", "theory_size=80"]
@@ -77,7 +78,6 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert np.isfinite(values).all()
 
 
-@pytest.mark.slow
 def test_smoke_run_mlp(tmp_path, theory_dir):
     run_dir = tmp_path / "mlp"
     train(run_dir, theory_dir, "learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
@@ -86,7 +86,6 @@ def test_smoke_run_mlp(tmp_path, theory_dir):
     assert (run_dir / "ebnn.rrd").exists() and (run_dir / "checkpoint.pt").exists()
 
 
-@pytest.mark.slow
 def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir):
     again = tmp_path / "again"
     train(again, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
@@ -96,7 +95,6 @@ def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir)
     assert without_wall_time(metrics(other)) != without_wall_time(metrics(local_run))
 
 
-@pytest.mark.slow
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir):
     args = ["episodes=40", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20"]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
@@ -124,7 +122,6 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir
     assert first == checkpoint["episode"] + 1
 
 
-@pytest.mark.slow
 def test_resume_refuses_other_settings_and_a_truncated_checkpoint(local_run, tmp_path, theory_dir):
     base = ["episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20"]
     out = train(local_run, theory_dir, *base, "resume=true", "learner=mlp", check=False)

@@ -31,7 +31,9 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
         q.evaluate(queries[:1])  # builds the index once, as after every change of the memory
         neighbours = q._brute_force_neighbours(queries)
         kd = timed(lambda q=q: q.evaluate(queries), repeats)
-        brute = timed(lambda q=q: q._fit_all(queries, q._brute_force_neighbours(queries)), repeats)
+        brute = timed(
+            lambda q=q: q._fit_all(queries, q._brute_force_neighbours(queries)), 1 if size > 1000 else repeats
+        )
         fits = timed(lambda q=q, nb=neighbours: q._fit_all(queries, nb), repeats)
         rates = (f"{n_queries / kd:,.0f}", f"{n_queries / brute:,.0f}")
         cells = (*rates, f"{brute / kd:.2f}x", f"{n_queries / fits:,.0f}")

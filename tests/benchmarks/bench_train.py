@@ -63,6 +63,23 @@ def env_step_seconds(cfg, steps: int = 2000) -> float:
     return (time.perf_counter() - start) / steps
 
 
+def policy_step_seconds(cfg, steps: int = 300) -> float:
+    """The trained-for-40-episodes learner's exploration policy on one observation, as collection calls it."""
+    task, env, theory = T.make_env_and_theory(cfg)
+    torch.manual_seed(cfg.seed)
+    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
+    learner = T.make_learner(cfg, env.action_spec)
+    policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
+    step_limit = navigation.task_config(**task)["step_limit"]
+    for episode in range(1, 41):
+        T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
+    td = env.reset()
+    start = time.perf_counter()
+    for _ in range(steps):
+        policy(td.clone())
+    return (time.perf_counter() - start) / steps
+
+
 def replay_scaling(cfg, sizes: list[int]) -> dict[int, float]:
     """Seconds of one replay (targets of every stored transition, then the memory re-targeted)
     with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy."""
@@ -94,7 +111,7 @@ def main() -> None:
         with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
             cfg = compose("train", overrides=[*overrides, f"weighting={weighting}", "progress=false"])
         results[weighting], steps[weighting] = run(cfg, args.episodes)
-    step_s = env_step_seconds(cfg)
+    step_s, policy_s = env_step_seconds(cfg), policy_step_seconds(cfg)
     parts = ("collect", "explain", "replay", "evaluate")
     print(f"{args.episodes} episodes, ms per episode ({cfg.learner.name}, theory {cfg.theory_size}/action)")
     print(f"{'':24s}" + "".join(f"{p:>10s}" for p in parts) + f"{'total':>10s}{'steps':>8s}")
@@ -104,10 +121,12 @@ def main() -> None:
         print(f"{label:24s}{cells}{1e3 * sum(row.values()):10.1f}{steps[weighting]:8.1f}")
     ratio = sum(results["lob"].values()) / sum(results["none"].values())
     print(f"EBNN / inductive time per episode: {ratio:.2f}x")
-    print(f"TorchRL env step (replayed actions, same run): {1e3 * step_s:.3f} ms")
+    print(f"TorchRL env step (replayed actions, same run): {1e3 * step_s:.3f} ms; policy on one observation "
+          f"({cfg.weighting}, after 40 episodes): {1e3 * policy_s:.3f} ms")  # fmt: skip
     for weighting, label in (("lob", "EBNN (LOB*)"), ("none", "inductive")):
-        own = steps[weighting] * step_s
-        print(f"collect / (steps x env step), {label}: {results[weighting]['collect'] / own:.2f}x (target <= 1.5x)")
+        collect, n = results[weighting]["collect"], steps[weighting]
+        print(f"{label}: collect / (steps x env step) = {collect / (n * step_s):.2f}x (target <= 1.5x); "
+              f"collect / (steps x (env step + policy)) = {collect / (n * (step_s + policy_s)):.2f}x")  # fmt: skip
     if cfg.learner.name == "local_quadratic" and args.replay_sizes:
         sizes = sorted(int(x) for x in args.replay_sizes.split(","))
         print(f"replay (one sweep, {cfg.weighting}) against stored episodes:")
