@@ -35,7 +35,8 @@ class LocalQuadraticQ(nn.Module):
         ``Σ_{i ≤ l} κ_i [(q(δ_i) − y_i)² + w_i ‖∇q(δ_i) − σ ⊙ g_i‖²]
         + (1 − w̄) Σ_{l < i ≤ k} κ_i (q(δ_i) − y_i)² + ρ_H ‖H‖² + ρ_b ‖b‖²``
 
-    and return ``Q = c`` and ``∂Q/∂x = b / σ`` (the slopes are scaled by the chain rule). The
+    and return ``Q = c`` and ``∂Q/∂x = b / σ`` (the slopes are scaled by the chain rule), with
+    untrusted fits bounded by their neighbours' values (``bounded``, :meth:`_bound`). The
     ``l = neighbours`` nearest carry values and slopes, as in the paper. ``κ_i ∝ 1 / (‖δ_i‖² + ε)``
     (normalised over the neighbours) makes the fit local: near an instance its value and slope
     dominate, so the fit passes close to each neighbour's first-order Taylor model, which is
@@ -63,6 +64,8 @@ class LocalQuadraticQ(nn.Module):
         feature_scale: ``σ``, a scalar or one per state entry.
         angle_dims: state entries that are angles.
         epsilon: ``ε`` of the distance weights, in squared scaled units.
+        bounded: keep untrusted fits within their neighbours' values (:meth:`_bound`); ``False``
+            gives the unbounded local regression, which under TD bootstrapping can diverge.
     """
 
     def __init__(
@@ -77,6 +80,7 @@ class LocalQuadraticQ(nn.Module):
         feature_scale: float | torch.Tensor = 1.0,
         angle_dims=(),
         epsilon: float = 1e-2,
+        bounded: bool = True,
     ):
         super().__init__()
         if obs_dim <= 0 or num_actions <= 0:
@@ -96,6 +100,7 @@ class LocalQuadraticQ(nn.Module):
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.neighbours, self.inductive_neighbours = int(neighbours), int(inductive_neighbours)
         self.ridge, self.linear_ridge, self.epsilon = float(ridge), float(linear_ridge), float(epsilon)
+        self.bounded = bool(bounded)
         self.angle_dims = angle_dims
         self.register_buffer("feature_scale", scale)
         is_angle = torch.zeros(obs_dim, dtype=torch.bool)
@@ -323,8 +328,27 @@ class LocalQuadraticQ(nn.Module):
         rhs[..., lin] += (g * slope_w.unsqueeze(-1)).sum(-2)
         rhs[..., quad] += torch.einsum("...lmp,...lm->...p", sQ, g)
         M.diagonal(dim1=-2, dim2=-1).add_(self._ridge)
-        theta = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))[0].squeeze(-1).to(self.states.dtype)  # [N, A, P]
-        return theta[..., 0], theta[..., lin] / self.feature_scale
+        theta = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))[0].squeeze(-1)  # [N, A, P]
+        value, grad = theta[..., 0], theta[..., lin]
+        if self.bounded:
+            value, grad = self._bound(value, grad, y, value_w > 0, trust.squeeze(-1))
+        return value.to(self.states.dtype), grad.to(self.states.dtype) / self.feature_scale
+
+    @staticmethod
+    def _bound(value, grad, y, fitted, trust):
+        """``c' = w̄ c + (1 − w̄) clamp(c, min_i y_i, max_i y_i)`` over the values the fit used, and
+        ``b' = b (w̄ + (1 − w̄) [c inside])``, the derivative of what is returned (a clamped value is
+        flat). Untrusted (values-only) fits become averagers, whose value never leaves the range
+        of the values fitted (Gordon 1995), so re-targeting under ``max_a`` cannot run away;
+        trusted slopes keep the fit free to leave that range where they say so (exact recovery of
+        a quadratic needs it)."""
+        inf = torch.full_like(y, math.inf)
+        low, high = torch.where(fitted, y, inf).amin(-1), torch.where(fitted, y, -inf).amax(-1)
+        any_fitted = fitted.any(-1)
+        inside = (value >= low) & (value <= high)
+        clamped = torch.where(any_fitted, torch.minimum(torch.maximum(value, low), high), value)
+        keep = trust + (1 - trust) * (inside | ~any_fitted).to(value.dtype)
+        return trust * value + (1 - trust) * clamped, grad * keep.unsqueeze(-1)
 
     def _features(self, delta: torch.Tensor) -> torch.Tensor:
         """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]``: ``q(δ) = θ·φ(δ)``."""

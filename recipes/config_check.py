@@ -126,6 +126,7 @@ def _check_learner(c: _Checker) -> None:
         c.number("learner.ridge", 0, open_low=True)
         c.number("learner.epsilon", 0, open_low=True)
         c.positive_vector("learner.feature_scale", OBS_DIM)
+        c.boolean("learner.bounded")
     elif c.get("learner.name") == "mlp":
         for key in ("hidden", "updates_per_sweep", "slices", "slice_len"):
             c.integer(f"learner.{key}", 1)

@@ -24,7 +24,7 @@ def stored(rb: TensorDictReplayBuffer) -> TensorDictBase:
     order (episodes whole, oldest first), which a storage that has wrapped around no longer
     keeps: that is refused, not silently reordered (the recipe's config check sizes the buffer
     for the whole run)."""
-    data = rb[: len(rb)]
+    data = rb[: len(rb)].exclude("index")  # the buffer's bookkeeping is not part of the episodes
     ids = data["collector", "traj_ids"]
     if len(ids) > 1 and (ids[1:] < ids[:-1]).any():
         raise RuntimeError(
@@ -46,6 +46,7 @@ class LocalQuadraticLearner:
             inductive_neighbours=c.inductive_neighbours,
             ridge=c.ridge,
             epsilon=c.epsilon,
+            bounded=c.get("bounded", True),
             feature_scale=torch.tensor(list(c.feature_scale)),
             angle_dims=ANGLE_DIMS,
         )

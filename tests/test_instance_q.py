@@ -90,8 +90,9 @@ def test_inductive_fallback_uses_more_neighbours():
 
     points = torch.randn(40, 4, generator=torch.Generator().manual_seed(7))
     queries = torch.randn(10, 4, generator=torch.Generator().manual_seed(8)) * 0.5
-    wide = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=9, ridge=1.0)
-    narrow = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=3, ridge=1.0)
+    # the regression itself, unbounded: a bounded fit is flat wherever its value leaves the neighbours'
+    wide = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=9, ridge=1.0, bounded=False)
+    narrow = memory_of(points, f, grad, weight=0.0, neighbours=3, inductive_neighbours=3, ridge=1.0, bounded=False)
     wide_err = (wide.evaluate(queries)[1][:, 0] - grad(queries)).abs().max()
     narrow_err = (narrow.evaluate(queries)[1][:, 0] - grad(queries)).abs().max()
     assert wide_err < 0.05 < narrow_err
@@ -211,3 +212,65 @@ def test_kd_tree_neighbours_equal_brute_force_with_angles_wrapped():
     few.add(torch.randn(3, 2), torch.tensor([0, 0, 1]), torch.zeros(3, 1), torch.zeros(3, 2), torch.ones(3, 1))
     x = torch.randn(7, 2)
     assert torch.equal(few._neighbours(few._search_coordinates(x)), few._brute_force_neighbours(x))
+
+
+def test_untrusted_fits_stay_within_their_neighbours_values():
+    gen = torch.Generator().manual_seed(9)
+    points, values = torch.randn(60, 4, generator=gen), torch.randn(60, 1, generator=gen)
+    queries = torch.randn(200, 4, generator=gen) * 2  # many outside the data: extrapolation
+    for weight in (0.0, 1.0):
+        kw = dict(neighbours=3, inductive_neighbours=5, ridge=1e-3)
+        fits = {}
+        for bounded in (True, False):
+            q = LocalQuadraticQ(4, 1, bounded=bounded, **kw)
+            q.add(points, torch.zeros(60, dtype=torch.long), values, torch.randn(60, 4, generator=gen.manual_seed(1)),
+                  torch.full((60, 1), weight))  # fmt: skip
+            fits[bounded] = q.evaluate(queries)
+        if weight == 0.0:  # values only: an averager
+            near = LocalQuadraticQ(4, 1, **kw)
+            near.add(points, torch.zeros(60, dtype=torch.long), values, torch.zeros(60, 4), torch.zeros(60, 1))
+            idx = near._neighbours(near._search_coordinates(queries))[:, 0]
+            low, high = values[idx, 0].amin(-1), values[idx, 0].amax(-1)
+            value, grad = fits[True]
+            assert ((value[:, 0] >= low - 1e-5) & (value[:, 0] <= high + 1e-5)).all()
+            unbounded = fits[False][0][:, 0]
+            assert ((unbounded < low) | (unbounded > high)).any(), "the unbounded fit should extrapolate here"
+            outside = (unbounded < low - 1e-4) | (unbounded > high + 1e-4)
+            assert (grad[outside] == 0).all()  # a clamped value is flat: its gradient says so
+        else:  # fully trusted slopes: the bound does not apply
+            torch.testing.assert_close(fits[True][0], fits[False][0])
+            torch.testing.assert_close(fits[True][1], fits[False][1])
+
+
+def fitted_td_peak(data, k: int, bounded: bool, sweeps: int = 50, stop_above: float = math.inf) -> float:
+    """Fitted TD(0) on ``data`` with a values-only LocalQuadraticQ: the largest |Q| over ``sweeps``."""
+    obs, action = data["observation"], data["action"]
+    nxt, reward, live = data["next", "observation"], data["next", "reward"], ~data["next", "terminated"]
+    q = LocalQuadraticQ(4, 5, neighbours=3, inductive_neighbours=k, ridge=1e-2, angle_dims=(1, 3),
+                        feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), bounded=bounded)  # fmt: skip
+    q.add(obs, action, torch.zeros(len(obs), 1), torch.zeros(len(obs), 4), torch.zeros(len(obs), 1))
+    peak = 0.0
+    for _ in range(sweeps):
+        target = reward + 0.8 * live * q.evaluate(nxt)[0].amax(-1, keepdim=True)
+        q.set_targets(target, torch.zeros(len(obs), 4), torch.zeros(len(obs), 1))
+        peak = max(peak, target.abs().max().item())
+        if not peak <= stop_above:
+            break
+    return peak
+
+
+@pytest.fixture(scope="module")
+def task_transitions():
+    from envs.transitions import collect_transitions
+
+    return collect_transitions(60, seed=3)  # the task's own transitions: ±1 rewards, true |Q| <= 1
+
+
+@pytest.mark.parametrize("k", [3, 5, 9])
+def test_fitted_td_values_only_stays_within_the_rewards(task_transitions, k):
+    assert fitted_td_peak(task_transitions, k, bounded=True) <= 1.0 + 1e-5
+
+
+def test_fitted_td_values_only_unbounded_runs_away(task_transitions):
+    # what the bound prevents (and what the previous learner did): a local regression extrapolates
+    assert fitted_td_peak(task_transitions, 3, bounded=False, stop_above=2.0) > 2.0

@@ -42,6 +42,23 @@ def batch(n=8, d=4, seed=0):
     )
 
 
+def explained_episode(T=5, observation="observation") -> TensorDict:
+    """One terminal episode with its explanation (Jacobians, reward slopes, slope weights)."""
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    return TensorDict(
+        {
+            observation: torch.randn(T, 4),
+            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
+            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
+            keys.REWARD_GRADIENT: torch.randn(T, 4),
+            keys.SLOPE_WEIGHT: torch.rand(T, 1),
+            "next": {observation: torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+        },
+        batch_size=[T],
+    )
+
+
 def given_loss(net, **kw) -> EBNNLoss:
     loss = EBNNLoss(net, **kw)
     loss.make_value_estimator(PrecomputedTargets())
@@ -143,20 +160,7 @@ def test_slope_coef_is_a_schedulable_buffer():
 
 def test_targets_come_from_the_target_network():
     # with delay_value, Q̂ and ∇̂ bootstrap from the target parameters, which only SoftUpdate moves
-    T = 5
-    done = torch.zeros(T, 1, dtype=torch.bool)
-    done[-1] = True
-    td = TensorDict(
-        {
-            "observation": torch.randn(T, 4),
-            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
-            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
-            keys.REWARD_GRADIENT: torch.randn(T, 4),
-            keys.SLOPE_WEIGHT: torch.rand(T, 1),
-            "next": {"observation": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
-        },
-        batch_size=[T],
-    )
+    td = explained_episode()
     net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
     loss = EBNNLoss(net, delay_value=True)
     target_net = copy.deepcopy(net)
@@ -217,20 +221,7 @@ def test_set_keys_renames_the_observation_of_a_plain_module():
     # a plain module is wrapped by the loss; renaming the data's keys must reach it and the estimator
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
-    T = 6
-    done = torch.zeros(T, 1, dtype=torch.bool)
-    done[-1] = True
-    td = TensorDict(
-        {
-            "obs": torch.randn(T, 4),
-            "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
-            keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
-            keys.REWARD_GRADIENT: torch.randn(T, 4),
-            keys.SLOPE_WEIGHT: torch.rand(T, 1),
-            "next": {"obs": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
-        },
-        batch_size=[T],
-    )
+    td = explained_episode(T=6, observation="obs")
     renamed = EBNNLoss(net, delay_value=False)
     renamed.set_keys(observation="obs")
     out = renamed(td.clone())

@@ -164,3 +164,13 @@ def test_missing_theory_that_cannot_be_made(tmp_path):
     out = train(tmp_path / "run", blocker / "theories", check=False)
     assert out.returncode != 0 and "cannot be made" in out.stderr
     assert time.perf_counter() - start < 60
+
+
+def test_a_theory_trusted_nowhere_learns_exactly_as_the_inductive_learner(local_run, tmp_path, theory_dir):
+    # every accuracy 0 (no prediction error is below e_max): every slope weight is 0, and the
+    # learner is the inductive one, not a handicapped variant of it
+    args = ["episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20"]
+    none, distrust = tmp_path / "none", tmp_path / "distrust"
+    train(none, theory_dir, *args, "weighting=none")
+    train(distrust, theory_dir, *args, "explain.max_prediction_error=1e-12")
+    assert without_wall_time(metrics(distrust)) == without_wall_time(metrics(none))

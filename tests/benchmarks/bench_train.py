@@ -30,16 +30,19 @@ from recipes.evaluation import Evaluator
 CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config"
 
 
-def run(cfg, episodes: int) -> dict[str, float]:
+def setup(cfg):
+    """What the recipe builds before its first episode: ``(task, env, rb, learner, policy, egreedy, step_limit)``."""
     task, env, theory = T.make_env_and_theory(cfg)
     torch.manual_seed(cfg.seed)
-    explain = T.make_explain(cfg, theory)
-    rb = T.make_replay_buffer(cfg, explain)
+    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
     learner = T.make_learner(cfg, env.action_spec)
     policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
-    starts = navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed)
-    evaluator = Evaluator(task, starts)
-    step_limit = navigation.task_config(**task)["step_limit"]
+    return task, env, rb, learner, policy, egreedy, navigation.task_config(**task)["step_limit"]
+
+
+def run(cfg, episodes: int) -> dict[str, float]:
+    task, env, rb, learner, policy, egreedy, step_limit = setup(cfg)
+    evaluator = Evaluator(task, navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed))
     seconds, steps = collections.Counter(), 0
     for episode in range(1, episodes + 1):
         steps += T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds)[2]
@@ -65,12 +68,7 @@ def env_step_seconds(cfg, steps: int = 2000) -> float:
 
 def policy_step_seconds(cfg, steps: int = 300) -> float:
     """The trained-for-40-episodes learner's exploration policy on one observation, as collection calls it."""
-    task, env, theory = T.make_env_and_theory(cfg)
-    torch.manual_seed(cfg.seed)
-    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
-    learner = T.make_learner(cfg, env.action_spec)
-    policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
-    step_limit = navigation.task_config(**task)["step_limit"]
+    _, env, rb, learner, policy, egreedy, step_limit = setup(cfg)
     for episode in range(1, 41):
         T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
     td = env.reset()
@@ -83,12 +81,7 @@ def policy_step_seconds(cfg, steps: int = 300) -> float:
 def replay_scaling(cfg, sizes: list[int]) -> dict[int, float]:
     """Seconds of one replay (targets of every stored transition, then the memory re-targeted)
     with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy."""
-    task, env, theory = T.make_env_and_theory(cfg)
-    torch.manual_seed(cfg.seed)
-    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
-    learner = T.make_learner(cfg, env.action_spec)
-    policy, _ = T.make_exploration(cfg, learner, env.action_spec)
-    step_limit = navigation.task_config(**task)["step_limit"]
+    _, env, rb, learner, policy, _, step_limit = setup(cfg)
     out = {}
     for episode in range(1, max(sizes) + 1):
         rb.extend(T.collect_episode(env, policy, step_limit, episode))

@@ -1,0 +1,58 @@
+"""The recipe's learners: replay keeps the memory equal to the stored transitions, in order, and
+refuses a replay buffer whose storage has wrapped around."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from ebnn_rl import keys
+from recipes.learners import LocalQuadraticLearner, stored
+
+CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config"
+
+
+def episode(traj_id: int, T: int = 4) -> TensorDict:
+    gen = torch.Generator().manual_seed(traj_id)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    return TensorDict(
+        {
+            "observation": torch.randn(T, 4, generator=gen),
+            "action": torch.nn.functional.one_hot(torch.randint(5, (T,), generator=gen), 5),
+            keys.MODEL_JACOBIAN: torch.eye(4).expand(T, 4, 4).clone(),
+            keys.REWARD_GRADIENT: torch.zeros(T, 4),
+            keys.SLOPE_WEIGHT: torch.rand(T, 1, generator=gen),
+            ("collector", "traj_ids"): torch.full((T,), traj_id),
+            "next": {"observation": torch.randn(T, 4, generator=gen), "reward": torch.randn(T, 1, generator=gen),
+                     "done": done, "terminated": done},
+        },
+        [T],
+    )  # fmt: skip
+
+
+def test_replay_keeps_the_memory_equal_to_the_stored_transitions():
+    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+        cfg = compose("train")
+    learner = LocalQuadraticLearner(cfg, None)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+    for traj in range(1, 4):
+        rb.extend(episode(traj))
+        data = learner.replay(rb, sweeps=2)
+        q = learner.q
+        torch.testing.assert_close(q.states, data["observation"])
+        torch.testing.assert_close(q.values, data[keys.VALUE_TARGET].squeeze(-1))
+        torch.testing.assert_close(q.slopes, data[keys.SLOPE_TARGET])
+
+
+def test_a_wrapped_storage_is_refused_not_misordered():
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10))
+    for traj in range(1, 4):  # 12 transitions into 10 slots: the third episode overwrites the first
+        rb.extend(episode(traj))
+    with pytest.raises(RuntimeError, match="wrapped around"):
+        stored(rb)  # main: rb[:len(rb)] silently puts episode 3's start before episode 2
