@@ -41,6 +41,35 @@ def action_index(action: torch.Tensor, num_actions: int, batch_shape: torch.Size
     return action.long()
 
 
+def _encode_angles(observation: torch.Tensor, angle_mask: torch.Tensor, angle_dims: tuple) -> torch.Tensor:
+    if not angle_dims:
+        return observation
+    cos = torch.where(angle_mask, observation.cos(), observation)
+    return torch.cat([cos, observation[..., list(angle_dims)].sin()], dim=-1)
+
+
+class AngleEncoding(nn.Module):
+    """``[*B, d] -> [*B, d + n_angles]``: each angle ``θ`` (an entry of ``angle_dims``) replaced by
+    ``cos θ``, and ``sin θ`` appended, the other entries unchanged. Put it first in a Q network
+    over bearings so the network is continuous across the ±π cut; autograd then gives
+    ``∂Q/∂θ = −sin θ ∂Q/∂cos + cos θ ∂Q/∂sin`` through it, which Tangent Prop needs."""
+
+    def __init__(self, obs_dim: int, angle_dims=()):
+        super().__init__()
+        self.angle_dims = tuple(sorted(int(i) for i in angle_dims))
+        if any(not 0 <= i < obs_dim for i in self.angle_dims) or len(set(self.angle_dims)) != len(self.angle_dims):
+            raise ValueError(f"angle_dims must be distinct indices in [0, {obs_dim}), got {angle_dims}")
+        self.obs_dim, self.out_features = obs_dim, obs_dim + len(self.angle_dims)
+        mask = torch.zeros(obs_dim, dtype=torch.bool)
+        mask[list(self.angle_dims)] = True
+        self.register_buffer("angle_mask", mask, persistent=False)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        if observation.shape[-1:] != (self.obs_dim,):
+            raise ValueError(f"observation must have last dim {self.obs_dim}, got shape {tuple(observation.shape)}")
+        return _encode_angles(observation, self.angle_mask, self.angle_dims)
+
+
 class ActionModels(nn.Module):
     """``num_actions`` MLPs ``s -> (s', r)``, their weights stacked along a leading action dim.
 
@@ -100,10 +129,7 @@ class ActionModels(nn.Module):
 
     def encode(self, observation: torch.Tensor) -> torch.Tensor:
         """``[*B, d]`` -> ``[*B, d + n_angles]``: angles replaced by their cosine, sines appended."""
-        if not self.angle_dims:
-            return observation
-        cos = torch.where(self.angle_mask, observation.cos(), observation)
-        return torch.cat([cos, observation[..., self.angle_dims].sin()], dim=-1)
+        return _encode_angles(observation, self.angle_mask, self.angle_dims)
 
     def _layers(self, denormalise: bool = False):
         """Every layer's per-action weights ``[A, in, out]`` and biases ``[A, out]``; the input

@@ -13,6 +13,7 @@ from torchrl.objectives import SoftUpdate
 from ebnn_rl import keys
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.instance_q import LocalQuadraticQ
+from ebnn_rl.models import AngleEncoding
 from ebnn_rl.objectives import EBNNLoss
 from recipes.domain_theory import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
 
@@ -91,11 +92,15 @@ class MLPLearner:
 
     def __init__(self, cfg: DictConfig, action_spec):
         c = cfg.learner
-        net = MLP(
-            in_features=OBS_DIM,
-            out_features=NUM_ACTIONS,
-            num_cells=[c.hidden, c.hidden],
-            activation_class=torch.nn.Tanh,
+        encoding = AngleEncoding(OBS_DIM, ANGLE_DIMS)  # bearings as (cos θ, sin θ): no jump at ±π
+        net = torch.nn.Sequential(
+            encoding,
+            MLP(
+                in_features=encoding.out_features,
+                out_features=NUM_ACTIONS,
+                num_cells=[c.hidden, c.hidden],
+                activation_class=torch.nn.Tanh,
+            ),
         )
         self.greedy = QValueActor(net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
         self.loss = EBNNLoss(self.greedy, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True)

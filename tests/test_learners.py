@@ -3,6 +3,7 @@ refuses a replay buffer whose storage has wrapped around."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -56,3 +57,25 @@ def test_a_wrapped_storage_is_refused_not_misordered():
         rb.extend(episode(traj))
     with pytest.raises(RuntimeError, match="wrapped around"):
         stored(rb)  # main: rb[:len(rb)] silently puts episode 3's start before episode 2
+
+
+def test_the_neural_q_is_continuous_across_the_bearing_cut():
+    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+        cfg = compose("train", overrides=["learner=mlp"])
+    from envs.torchrl_env import make_env
+    from recipes.learners import MLPLearner
+
+    learner = MLPLearner(cfg, make_env(seed=0).action_spec)
+    below = torch.tensor([[0.5, math.pi - 1e-4, 0.4, 0.3], [0.5, 0.3, 0.4, math.pi - 1e-4]])
+    above = below.clone()
+    above[0, 1], above[1, 3] = -math.pi + 1e-4, -math.pi + 1e-4
+    torch.testing.assert_close(learner.action_values(below), learner.action_values(above), atol=1e-3, rtol=0)
+    # ∂Q/∂θ by autograd through the encoding equals a finite difference
+    action = torch.nn.functional.one_hot(torch.tensor([2, 4]), 5)
+    value, slope = learner.value_and_slope(below, action)
+    h = 1e-3
+    shifted = below.clone()
+    shifted[0, 1] -= h
+    shifted[1, 3] -= h
+    fd = (value - learner.value_and_slope(shifted, action)[0]) / h
+    torch.testing.assert_close(torch.stack([slope[0, 1], slope[1, 3]]), fd, atol=1e-2, rtol=1e-2)

@@ -249,3 +249,17 @@ def test_three_size_recipe_errors_fall(tmp_path):
 
 def _tensors(td):
     return td["observation"], td["action"], td["next", "observation"], td["next", "reward"]
+
+
+def test_angle_encoding():
+    from ebnn_rl.models import AngleEncoding
+
+    enc = AngleEncoding(4, (3, 1))
+    x = torch.tensor([[0.5, 0.3, 0.2, -1.0]])
+    expected = torch.tensor([[0.5, math.cos(0.3), 0.2, math.cos(-1.0), math.sin(0.3), math.sin(-1.0)]])
+    torch.testing.assert_close(enc(x), expected)
+    assert enc.out_features == 6
+    with pytest.raises(ValueError, match="angle_dims"):
+        AngleEncoding(4, (4,))
+    with pytest.raises(ValueError, match="last dim 4"):
+        enc(torch.zeros(2, 3))
