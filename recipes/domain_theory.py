@@ -9,6 +9,8 @@ import os
 import time
 from pathlib import Path
 
+import torch
+
 from ebnn_rl._utils import atomic_write
 from ebnn_rl.models import ActionModels
 from envs.navigation import task_config
@@ -29,7 +31,8 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
     sizes = sorted(int(n) for n in sizes)
     if not sizes or sizes[0] <= 0:
         raise ValueError(f"theory sizes must be positive integers, got {sizes}")
-    pool = held_out = None
+    pool = None
+    held_out = collect_transitions(theory_cfg.held_out_per_action, theory_cfg.seed, stream="held_out", **task)
     rows = []
     from tqdm.auto import tqdm
 
@@ -40,9 +43,6 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
         else:
             if pool is None:
                 pool = collect_transitions(sizes[-1], theory_cfg.seed, **task)
-                held_out = collect_transitions(
-                    theory_cfg.held_out_per_action, theory_cfg.seed, stream="held_out", **task
-                )
             models = fit_theory(theory_cfg, pool[: size * NUM_ACTIONS], held_out, task)
             models.save(path)
         meta = models.metadata
@@ -51,11 +51,24 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
                 "examples_per_action": size,
                 "state_error": meta["held_out_state_error"],
                 "reward_error": meta["held_out_reward_error"],
+                **explanation_size(models, held_out),
                 "fit_seconds": meta["fit_seconds"],
                 "path": str(path),
             }
         )
     return rows
+
+
+def explanation_size(models: ActionModels, transitions) -> dict[str, float]:
+    """How far a theory's explanations are from "no theory" on ``transitions``: the mean
+    ``‖J − I‖_F`` of its model Jacobians (0 for a constant increment, i.e. ``s' = s + const``)
+    and the mean ``‖ρ‖`` of its reward gradients (0 for a constant reward head)."""
+    _, _, jac, rho = models.explain(transitions["observation"], transitions["action"])
+    eye = torch.eye(models.obs_dim, dtype=jac.dtype)
+    return {
+        "jacobian_deviation": (jac - eye).norm(dim=(-2, -1)).mean().item(),
+        "reward_gradient_norm": rho.norm(dim=-1).mean().item(),
+    }
 
 
 def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
@@ -100,7 +113,7 @@ def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path,
     results_dir = Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = results_dir / "fig3c.csv", results_dir / "fig3c.png"
-    fields = ["examples_per_action", "state_error", "reward_error"]
+    fields = ["examples_per_action", "state_error", "reward_error", "jacobian_deviation", "reward_gradient_norm"]
     with atomic_write(csv_path, newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
         writer.writeheader()

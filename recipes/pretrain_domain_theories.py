@@ -20,9 +20,12 @@ def main(cfg: DictConfig) -> None:
     task = OmegaConf.to_container(cfg.task)
     rows = train_theories(cfg.theory, task, cfg.theory.sizes, overwrite=cfg.overwrite, progress=cfg.progress)
     csv_path, png_path = write_fig3c(rows, cfg.results_dir)
-    print(f"{'examples/action':>16s} {'state error':>12s} {'reward error':>13s}")
+    print(f"{'examples/action':>16s} {'state error':>12s} {'reward error':>13s} {'|J - I|':>10s} {'|rho|':>10s}")
     for row in rows:
-        print(f"{row['examples_per_action']:16d} {row['state_error']:12.5f} {row['reward_error']:13.5f}")
+        print(
+            f"{row['examples_per_action']:16d} {row['state_error']:12.5f} {row['reward_error']:13.5f} "
+            f"{row['jacobian_deviation']:10.3g} {row['reward_gradient_norm']:10.3g}"
+        )
     print(f"theories in {rows[0]['path'].rsplit('/', 1)[0]}; wrote {csv_path} and {png_path}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
 

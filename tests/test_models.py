@@ -240,7 +240,9 @@ def test_three_size_recipe_errors_fall(tmp_path):
     state, reward = [r["state_error"] for r in rows], [r["reward_error"] for r in rows]
     assert state[0] > state[1] > state[2] and reward[0] > reward[1] > reward[2], rows
     csv_path, png_path = write_fig3c(rows, tmp_path / "results")
-    assert csv_path.read_text().splitlines()[0] == "examples_per_action,state_error,reward_error"
+    header = "examples_per_action,state_error,reward_error,jacobian_deviation,reward_gradient_norm"
+    assert csv_path.read_text().splitlines()[0] == header
+    assert rows[2]["jacobian_deviation"] > 0.01 and rows[2]["reward_gradient_norm"] > 0.01
     assert png_path.stat().st_size > 10_000
     # reuse: the saved theory is loaded, not retrained
     assert theory_path(cfg.dir, 80, {}).exists()
@@ -263,3 +265,17 @@ def test_angle_encoding():
         AngleEncoding(4, (4,))
     with pytest.raises(ValueError, match="last dim 4"):
         enc(torch.zeros(2, 3))
+
+
+def test_explanation_size_of_no_theory_is_zero():
+    from recipes.domain_theory import explanation_size
+
+    models = ActionModels(4, 5, 12, angle_dims=ANGLES)
+    data = collect_transitions(20, seed=0)
+    with torch.no_grad():
+        for w in models.weights:
+            w.zero_()  # a constant increment and reward: J = I, ρ = 0
+    assert explanation_size(models, data) == {"jacobian_deviation": 0.0, "reward_gradient_norm": 0.0}
+    models.reset_parameters()
+    size = explanation_size(models, data)
+    assert size["jacobian_deviation"] > 0.01 and size["reward_gradient_norm"] > 0.001
