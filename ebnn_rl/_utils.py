@@ -24,6 +24,18 @@ def network_keys(network, observation_key: NestedKey, action_value_key: NestedKe
     return in_key, out_key
 
 
+def flatten(tree: dict, prefix: str = "") -> dict:
+    """A nested dict as one level with dotted keys: ``{"a": {"b": 1}} -> {"a.b": 1}``."""
+    out = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(flatten(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
 def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.Tensor:
     """``tensordict[key]``, or a ``KeyError`` that names the key and who needed it."""
     value = tensordict.get(key, None)

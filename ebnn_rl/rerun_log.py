@@ -31,6 +31,7 @@ from tensordict import TensorDictBase
 from torchrl.record.loggers import Logger
 
 from ebnn_rl import keys
+from ebnn_rl._utils import flatten
 
 APP_ID = "ebnn_rl"
 
@@ -119,7 +120,7 @@ class RerunLogger(Logger):
         from omegaconf import DictConfig, OmegaConf
 
         flat = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
-        text = "\n".join(f"{k}: {v}" for k, v in _flatten(flat).items())
+        text = "\n".join(f"{k}: {v}" for k, v in flatten(flat).items())
         self.experiment.log("hparams", rr.TextDocument(text), static=True)
 
     def log_histogram(self, name: str, data: Sequence, **kwargs) -> None:
@@ -243,14 +244,3 @@ def log_explanation(
             indexes=[episode_column, steps, env_steps],
             columns=rr.Scalars.columns(scalars=column),
         )
-
-
-def _flatten(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{name}."))
-        else:
-            out[name] = value
-    return out

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ebnn_rl._utils import atomic_write
+from ebnn_rl._utils import atomic_write, flatten
 
 
 @dataclass
@@ -94,10 +94,36 @@ def group(runs: list[Run]) -> dict[tuple, list[Run]]:
     for run in inductive.values():
         groups[run.condition].append(run)
     for condition, members in groups.items():
+        differing = settings_that_differ(members)
+        if differing:
+            raise ValueError(
+                f"runs of {condition} were made with different settings ({'; '.join(differing)}): they are not one "
+                "condition; aggregate them apart (one fig4.py call per setting)"
+            )
         grid = members[0].episodes
         if any(not np.array_equal(m.episodes, grid) for m in members):
             raise ValueError(f"runs of {condition} were evaluated at different episodes")
     return dict(groups)
+
+
+# Settings that do not change what a run computes, and the inductive learner's unused theory.
+_NOT_A_CONDITION = ("seed", "run_dir", "resume", "progress", "checkpoint_every", "logging.", "hydra.")
+_UNUSED_BY_INDUCTIVE = ("theory_size", "theory.", "explain.")
+
+
+def settings_that_differ(members: list[Run]) -> list[str]:
+    """``"key: v1, v2"`` for every saved setting in which runs of one condition differ."""
+    flat = [flatten(m.settings) for m in members]
+    ignored = _NOT_A_CONDITION + (_UNUSED_BY_INDUCTIVE if members[0].weighting == "none" else ())
+    keys = sorted(
+        {k for f in flat for k in f if not any(k == i or (i.endswith(".") and k.startswith(i)) for i in ignored)}
+    )
+    out = []
+    for key in keys:
+        values = {repr(f.get(key, "<absent>")) for f in flat}
+        if len(values) > 1:
+            out.append(f"{key}: {', '.join(sorted(values))}")
+    return out
 
 
 @dataclass

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ebnn_rl._utils import atomic_write
+from ebnn_rl._utils import atomic_write, flatten
 
 METRIC_FIELDS = ("episode", "env_steps", "success_rate", "wall_time_s")
 CHECKPOINT = "checkpoint.pt"
@@ -69,7 +69,7 @@ def load_checkpoint(path: Path) -> dict:
 
 def config_differences(saved: dict, current: dict) -> list[str]:
     """Every setting (dotted key) in which two resolved configs differ, but those a resume may change."""
-    flat_saved, flat_current = _flatten(saved), _flatten(current)
+    flat_saved, flat_current = flatten(saved), flatten(current)
     keys = sorted(set(flat_saved) | set(flat_current))
     out = []
     for key in keys:
@@ -79,15 +79,6 @@ def config_differences(saved: dict, current: dict) -> list[str]:
         if old != new:
             out.append(f"{key}: {old!r} in the checkpoint, {new!r} now")
     return out
-
-
-def _flatten(tree, prefix: str = "") -> dict:
-    if isinstance(tree, dict):
-        out = {}
-        for k, v in tree.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-        return out
-    return {prefix[:-1]: tree}
 
 
 def rng_state(env) -> dict:

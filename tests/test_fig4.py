@@ -134,3 +134,16 @@ def test_inductive_runs_repeated_per_theory_count_once(synthetic, tmp_path):
     groups = R.group(R.load_runs([synthetic]))
     members = groups[("local_quadratic", "none", None)]
     assert len(members) == 3 and {m.theory_size for m in members} == {8192}
+
+
+def test_runs_with_different_settings_are_never_merged(synthetic, tmp_path):
+    other = tmp_path / "other_k"
+    for seed in (3, 4):
+        write_run(other / str(seed), theory_size=8192, seed=seed, success=ramp(40))
+        path = other / str(seed) / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(path.read_text())
+        cfg["learner"]["inductive_neighbours"] = 40
+        path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ValueError, match=r"learner\.inductive_neighbours"):
+        R.group(R.load_runs([synthetic, other]))
+    R.group(R.load_runs([other]))  # alone they are one condition
