@@ -200,14 +200,12 @@ class LocalQuadraticQ(nn.Module):
             raise ValueError(f"observation is on {observation.device}, the memory on {self.states.device}")
         lead, dtype = observation.shape[:-1], observation.dtype
         query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
-        value = query.new_zeros(len(query), self.num_actions)  # an empty memory: every value and gradient is 0
-        grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
         coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
         if len(self) and len(query):
-            neighbours = self._neighbours(coords)  # [N, A, k], -1 where an action has fewer instances
-            for start in range(0, len(query), _FIT_CHUNK):  # chunks keep the normal equations in cache
-                rows = slice(start, start + _FIT_CHUNK)
-                value[rows], grad[rows] = self._fit(query[rows], neighbours[rows])
+            value, grad = self._fit_all(query, self._neighbours(coords))  # neighbours [N, A, k], -1 where none
+        else:  # an empty memory: every value and gradient is 0
+            value = query.new_zeros(len(query), self.num_actions)
+            grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
         value, grad = value.reshape(*lead, self.num_actions), grad.reshape(*lead, self.num_actions, self.obs_dim)
         return value.to(dtype), grad.to(dtype)
 
