@@ -13,14 +13,15 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from ebnn_rl._utils import atomic_write
+from ebnn_rl._utils import atomic_write, flatten
 from recipes import fig4_report as R
 
 
 @hydra.main(config_path="config", config_name="fig4", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     runs = R.load_runs(cfg.sweep_dirs)
-    curves = {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in R.group(runs).items()}
+    groups = R.group(runs)
+    curves = {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in groups.items()}
     out = Path(cfg.results_dir)
     out.mkdir(parents=True, exist_ok=True)
     R.write_curves_csv(runs, out / "fig4_curves.csv")
@@ -36,7 +37,7 @@ def main(cfg: DictConfig) -> None:
         sections.append(_section(learner, claims))
     tuning = R.load_runs(cfg.tuning_dirs) if cfg.tuning_dirs else []
     with atomic_write(out / "summary.md") as f:
-        f.write(_summary(sections, tuning, runs, list(cfg.get("notes", []))))
+        f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups)))
     print((out / "summary.md").read_text())
 
 
@@ -63,7 +64,29 @@ def _section(learner: str, claims: R.Claims) -> str:
     return "\n".join(lines)
 
 
-def _summary(sections: list[str], tuning: list[R.Run], runs: list[R.Run], notes: list[str]) -> str:
+_REPORTED = ("learner.", "exploration.", "replay.", "episodes", "gamma", "lmbda", "explain.max_prediction_error")
+
+
+def used_settings(groups: dict) -> list[str]:
+    """One line per learner and weighting: the settings its runs were made with, read from each
+    run's saved config (the same within a condition: ``fig4_report.group`` refuses otherwise)."""
+    seen: dict[tuple, set] = {}
+    for (learner, weighting, _), members in groups.items():
+        flat = flatten(members[0].settings)
+        kept = {
+            k: v for k, v in flat.items() if any(k == r or (r.endswith(".") and k.startswith(r)) for r in _REPORTED)
+        }
+        if weighting == "none":
+            kept.pop("explain.max_prediction_error", None)  # the inductive learner explains nothing
+        seen.setdefault((learner, weighting), set()).add(tuple(sorted((k, str(v)) for k, v in kept.items())))
+    return [
+        f"- {learner}, {weighting}: " + ", ".join(f"{k}={v}" for k, v in variant)
+        for (learner, weighting), variants in sorted(seen.items())
+        for variant in sorted(variants)
+    ]
+
+
+def _summary(sections, tuning: list[R.Run], runs: list[R.Run], notes: list[str], used: list[str]) -> str:
     head = [
         "# Fig. 4: EBNN against purely inductive learning",
         "",
@@ -74,6 +97,8 @@ def _summary(sections: list[str], tuning: list[R.Run], runs: list[R.Run], notes:
         "",
     ]
     body = "\n\n".join(sections)
+    if used:
+        body += "\n\n## Settings the aggregated runs used (from each run's saved config)\n\n" + "\n".join(used) + "\n"
     if notes:
         body += "\n\n## Fairness\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     if tuning:

@@ -124,6 +124,9 @@ def test_quick_sweep_end_to_end(tmp_path):
         assert (results / name).stat().st_size > 0
     summary = (results / "summary.md").read_text()
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
+    used = summary.split("## Settings the aggregated runs used")[1]  # read from the runs, not from config text
+    assert "local_quadratic, lob: " in used and "learner.inductive_neighbours=5" in used
+    assert "local_quadratic, none: " in used and "learner.inductive_neighbours=40" in used
     with open(results / "fig4_curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 5 * 3  # five runs, three evaluations each
 
