@@ -103,8 +103,8 @@ def _summary(sections, tuning: list[R.Run], runs: list[R.Run], notes: list[str],
         body += "\n\n## Fairness\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
     if tuning:
         rows = ["", "## Settings tried (validation starts, never the test starts)", "",
-                "| learner | weighting | inductive_neighbours | ridge | seed | mean success over the curve |",
-                "|---|---|---|---|---|---|"]  # fmt: skip
+                "| learner | weighting | inductive_neighbours | ridge | e_max | theory | seed | mean success (curve) |",
+                "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for r in sorted(
             tuning,
             key=lambda r: (
@@ -114,8 +114,17 @@ def _summary(sections, tuning: list[R.Run], runs: list[R.Run], notes: list[str],
                 r.settings["learner"].get("ridge", 0),
             ),
         ):
-            lr = r.settings["learner"]
-            cells = (r.learner, r.weighting, lr.get("inductive_neighbours", "-"), lr.get("ridge", "-"), r.seed)
+            lr, e_max = r.settings["learner"], r.settings.get("explain", {}).get("max_prediction_error", "-")
+            theory = "-" if r.weighting == "none" else r.theory_size
+            cells = (
+                r.learner,
+                r.weighting,
+                lr.get("inductive_neighbours", "-"),
+                lr.get("ridge", "-"),
+                e_max,
+                theory,
+                r.seed,
+            )
             rows.append("| " + " | ".join(map(str, cells)) + f" | {r.success.mean():.3f} |")
         body += "\n".join(rows)
     return "\n".join(head) + body + "\n"

@@ -125,8 +125,10 @@ def test_quick_sweep_end_to_end(tmp_path):
     summary = (results / "summary.md").read_text()
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
     used = summary.split("## Settings the aggregated runs used")[1]  # read from the runs, not from config text
-    assert "local_quadratic, lob: " in used and "learner.inductive_neighbours=5" in used
-    assert "local_quadratic, none: " in used and "learner.inductive_neighbours=40" in used
+    # one inductive component: the same neighbourhood and ridge for EBNN and the inductive learner
+    for weighting in ("lob", "none"):
+        line = next(x for x in used.splitlines() if x.startswith(f"- local_quadratic, {weighting}: "))
+        assert "learner.inductive_neighbours=40" in line and "learner.ridge=0.1" in line
     with open(results / "fig4_curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 5 * 3  # five runs, three evaluations each
 

@@ -1,8 +1,12 @@
 # The paper's instance-based Q: local quadratic fits over the l = 3 nearest instances.
 name: local_quadratic
 neighbours: 3
-inductive_neighbours: 9     # values-only neighbourhood as slopes lose trust (the inductive fallback)
-ridge: 0.01
+# The inductive component, configured once for EBNN and the inductive learner alike (EBNN adds only
+# what is about slopes): the values-only neighbourhood as slopes lose trust, and the curvature ridge.
+# 40 and 0.1 were the inductive learner's best on the validation starts in the previous round's grid
+# (unbounded fits, one seed); retune with +sweep=tune_inductive.
+inductive_neighbours: 40
+ridge: 0.1
 epsilon: 0.01
 bounded: true               # untrusted fits stay within their neighbours' values (an averager; see LocalQuadraticQ)
 feature_scale: [0.3, 1.0, 0.3, 1.0]   # (d_goal, θ_goal, d_obstacle, θ_obstacle)

@@ -10,9 +10,7 @@
 defaults:
   - override /hydra/launcher: joblib
 episodes: 120
-learner:                    # EBNN's best setting on the validation starts (summary.md lists all tried)
-  inductive_neighbours: 5
-  ridge: 0.01
+# The learner's settings are its config group's, shared by EBNN and the inductive learner.
 logging:
   rerun: false
 progress: false
