@@ -36,6 +36,11 @@ def flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+def matches(key: str, patterns) -> bool:
+    """Whether a dotted ``key`` is one of ``patterns``: a pattern ending in ``.`` matches every key under it."""
+    return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
+
+
 def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.Tensor:
     """``tensordict[key]``, or a ``KeyError`` that names the key and who needed it."""
     value = tensordict.get(key, None)

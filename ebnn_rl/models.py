@@ -176,6 +176,13 @@ class ActionModels(nn.Module):
         value = torch.cat(values)[inverse]
         return value, (torch.cat(slopes)[inverse] if tangents else None)
 
+    def _encoding_slopes(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``∂x_j/∂s_j`` of the encoding, ``[n, d, 1]`` each: 1 for a distance and ``−sin θ`` for an
+        angle (its cosine input), and ``cos θ`` for an angle's sine input (0 for a distance)."""
+        slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs))
+        cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs))
+        return slope.unsqueeze(-1), cos.unsqueeze(-1)
+
     def _through_layers(self, blocks, layers, sine_rows):
         """Values (and, given ``sine_rows``, tangents) of each action's block, layer by layer."""
         d = self.obs_dim
@@ -186,8 +193,7 @@ class ActionModels(nn.Module):
                 if tangent is not None:
                     tangent = tangent @ w[a]
                 elif sine_rows is not None:  # first layer: ∂x/∂s_j = 1 (distance), −sin θ and cos θ (angle)
-                    slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs)).unsqueeze(-1)
-                    cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs)).unsqueeze(-1)
+                    slope, cos = self._encoding_slopes(obs)
                     tangent = torch.addcmul(slope * w[a, :d], cos, sine_rows[a])
                 value = torch.addmm(b[a], value, w[a])
                 if i < len(layers) - 1:
@@ -212,8 +218,7 @@ class ActionModels(nn.Module):
             hidden = torch.tanh(torch.addmm(b0[a], self.encode(obs), w0[a]))
             values.append(torch.addmm(b1[a], hidden, w1[a]))
             through = ((1 - hidden.square()) @ pairs[a]).view(len(obs), 2, d, out)
-            slope = torch.where(self.angle_mask, -obs.sin(), torch.ones_like(obs)).unsqueeze(-1)
-            cos = torch.where(self.angle_mask, obs.cos(), torch.zeros_like(obs)).unsqueeze(-1)
+            slope, cos = self._encoding_slopes(obs)
             slopes.append(torch.addcmul(slope * through[:, 0], cos, through[:, 1]))
         return values, slopes
 

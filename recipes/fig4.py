@@ -13,7 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from ebnn_rl._utils import atomic_write, flatten
+from ebnn_rl._utils import atomic_write, flatten, matches
 from recipes import fig4_report as R
 
 
@@ -73,9 +73,7 @@ def used_settings(groups: dict) -> list[str]:
     seen: dict[tuple, set] = {}
     for (learner, weighting, _), members in groups.items():
         flat = flatten(members[0].settings)
-        kept = {
-            k: v for k, v in flat.items() if any(k == r or (r.endswith(".") and k.startswith(r)) for r in _REPORTED)
-        }
+        kept = {k: v for k, v in flat.items() if matches(k, _REPORTED)}
         if weighting == "none":
             kept.pop("explain.max_prediction_error", None)  # the inductive learner explains nothing
         seen.setdefault((learner, weighting), set()).add(tuple(sorted((k, str(v)) for k, v in kept.items())))

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ebnn_rl._utils import atomic_write, flatten
+from ebnn_rl._utils import atomic_write, flatten, matches
 
 
 @dataclass
@@ -115,9 +115,7 @@ def settings_that_differ(members: list[Run]) -> list[str]:
     """``"key: v1, v2"`` for every saved setting in which runs of one condition differ."""
     flat = [flatten(m.settings) for m in members]
     ignored = _NOT_A_CONDITION + (_UNUSED_BY_INDUCTIVE if members[0].weighting == "none" else ())
-    keys = sorted(
-        {k for f in flat for k in f if not any(k == i or (i.endswith(".") and k.startswith(i)) for i in ignored)}
-    )
+    keys = sorted({k for f in flat for k in f if not matches(k, ignored)})
     out = []
     for key in keys:
         values = {repr(f.get(key, "<absent>")) for f in flat}

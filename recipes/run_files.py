@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ebnn_rl._utils import atomic_write, flatten
+from ebnn_rl._utils import atomic_write, flatten, matches
 
 METRIC_FIELDS = ("episode", "env_steps", "success_rate", "wall_time_s")
 CHECKPOINT = "checkpoint.pt"
@@ -73,7 +73,7 @@ def config_differences(saved: dict, current: dict) -> list[str]:
     keys = sorted(set(flat_saved) | set(flat_current))
     out = []
     for key in keys:
-        if any(key == a or (a.endswith(".") and key.startswith(a)) for a in RESUMABLE_CHANGES):
+        if matches(key, RESUMABLE_CHANGES):
             continue
         old, new = flat_saved.get(key, "<absent>"), flat_current.get(key, "<absent>")
         if old != new:
