@@ -301,7 +301,7 @@ class ActionModels(nn.Module):
         steps: int = 3000,
         batch_size: int = 256,
         lr: float = 1e-2,
-        prior: float = 3.0,
+        prior: float | Sequence[float] = 3.0,
         seed: int = 0,
         progress: bool = False,
     ) -> ActionModels:
@@ -309,11 +309,15 @@ class ActionModels(nn.Module):
         ``("next", "observation")``, ``("next", "reward")``), Adam with a cosine schedule for a
         fixed budget of ``steps``; each step draws ``batch_size`` transitions per action
         (all of them when an action has fewer). The loss is the normalised squared error plus
-        ``prior / n_a · ‖W_a‖²`` (a Gaussian prior on action ``a``'s weights, ``n_a`` its
-        examples). Seeded: same data and seed, same weights.
+        ``prior_a / n_a · ‖W_a‖²`` (a Gaussian prior on action ``a``'s weights, ``n_a`` its
+        examples); ``prior`` is one value for every action or one per action. Seeded: same data
+        and seed, same weights.
         """
         if steps <= 0 or batch_size <= 0 or lr <= 0:
             raise ValueError(f"steps, batch_size and lr must be positive, got {steps}, {batch_size}, {lr}")
+        prior = torch.as_tensor(prior, dtype=torch.float32)
+        if prior.shape not in ((), (self.num_actions,)) or not (prior >= 0).all():
+            raise ValueError(f"prior must be non-negative (one value, or one per action), got {prior.tolist()}")
         obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
         self.set_normalisation(obs, act, nxt, rew)
         generator = torch.Generator().manual_seed(seed)

@@ -113,7 +113,7 @@ def check_config(cfg: DictConfig) -> None:
         )
     if c.problems:
         raise ValueError("bad training config:\n  " + "\n  ".join(c.problems))
-    path = theory_path(cfg.theory.dir, cfg.theory_size, task)
+    path = theory_path(cfg.theory, cfg.theory_size, task)
     if not path.exists() and not _writable(path.parent):
         raise ValueError(f"domain theory {path} is missing and cannot be made there (not writable)")
 
@@ -133,14 +133,23 @@ def _check_learner(c: _Checker) -> None:
         c.number("learner.lr", 0, open_low=True)
         c.number("learner.slope_coef", 0)
         c.number("learner.tau", 0, 1, open_low=True)
+        c.choice("learner.act_with", ("online", "target"))
 
 
 def _check_theory(c: _Checker) -> None:
-    for key in ("hidden", "steps", "batch_size", "held_out_per_action"):
+    for key in ("hidden", "steps", "batch_size", "held_out_per_action", "selection_steps", "selection_batch_size"):
         c.integer(f"theory.{key}", 1)
+    c.integer("theory.folds", 2)
     c.integer("theory.seed", 0)
     c.number("theory.lr", 0, open_low=True)
-    c.number("theory.prior", 0)
+    priors = c.get("theory.priors")
+    priors = OmegaConf.to_container(priors) if OmegaConf.is_config(priors) else priors
+    if not (isinstance(priors, list) and priors and all(_finite(p) and p >= 0 for p in priors)):
+        c.fail("theory.priors", "a non-empty list of non-negative numbers", priors)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _writable(folder: Path) -> bool:

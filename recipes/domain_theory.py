@@ -19,10 +19,25 @@ from envs.transitions import collect_transitions
 OBS_DIM, NUM_ACTIONS, ANGLE_DIMS = 4, 5, (1, 3)
 
 
-def theory_path(theory_dir: str | os.PathLike, size: int, task: dict) -> Path:
-    """``<dir>/<task hash>/theory_<size>.pt``: theories of different tasks never collide."""
-    digest = hashlib.sha1(json.dumps(task_config(**task), sort_keys=True).encode()).hexdigest()[:10]
-    return Path(theory_dir) / digest / f"theory_{size}.pt"
+# The settings that make a theory what it is: a theory trained under other ones is another file.
+TRAINING_KEYS = (
+    "hidden", "steps", "batch_size", "lr", "priors", "folds", "selection_steps", "selection_batch_size", "seed",
+)  # fmt: skip
+
+
+def theory_path(theory_cfg, size: int, task: dict) -> Path:
+    """``<dir>/<hash>/theory_<size>.pt``, the hash over the task and the theory's training
+    settings: theories of different tasks or settings never collide, and changing a setting
+    never silently loads a theory trained under the old one."""
+    settings = {k: _plain(theory_cfg.get(k)) for k in TRAINING_KEYS}
+    blob = json.dumps({"task": task_config(**task), "theory": settings}, sort_keys=True)
+    return Path(theory_cfg.dir) / hashlib.sha1(blob.encode()).hexdigest()[:10] / f"theory_{size}.pt"
+
+
+def _plain(value):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
 
 
 def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, progress: bool = False) -> list[dict]:
@@ -37,7 +52,7 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
     from tqdm.auto import tqdm
 
     for size in tqdm(sizes, desc="domain theories", disable=not progress):
-        path = theory_path(theory_cfg.dir, size, task)
+        path = theory_path(theory_cfg, size, task)
         if path.exists() and not overwrite:
             models = ActionModels.load(path, obs_dim=OBS_DIM, num_actions=NUM_ACTIONS, task=task_config(**task))
         else:
@@ -49,6 +64,7 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
         rows.append(
             {
                 "examples_per_action": size,
+                "prior": meta["prior"],
                 "state_error": meta["held_out_state_error"],
                 "reward_error": meta["held_out_reward_error"],
                 **explanation_size(models, held_out),
@@ -72,19 +88,24 @@ def explanation_size(models: ActionModels, transitions) -> dict[str, float]:
 
 
 def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
-    """One theory: fit on ``transitions``, held-out errors and provenance in its metadata."""
+    """One theory: its prior chosen by cross-validation on ``transitions`` alone
+    (:func:`select_prior`), then fitted on all of them; held-out errors and provenance in its
+    metadata. The held-out set is only ever used for Fig. 3c's errors."""
     start = time.perf_counter()
+    prior, scores = select_prior(theory_cfg, transitions)
     models = ActionModels(OBS_DIM, NUM_ACTIONS, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
     models.fit(
         transitions,
         steps=theory_cfg.steps,
         batch_size=theory_cfg.batch_size,
         lr=theory_cfg.lr,
-        prior=theory_cfg.prior,
+        prior=prior,
         seed=theory_cfg.seed,
     )
     errors = models.evaluate(held_out)
     models.metadata.update(
+        prior=prior,
+        prior_validation_loss=scores,
         task=task_config(**task),
         held_out_state_error=errors["state"],
         held_out_reward_error=errors["reward"],
@@ -95,9 +116,78 @@ def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
     return models
 
 
+def select_prior(theory_cfg, transitions) -> tuple[float, dict[str, float]]:
+    """The weight prior of one theory, chosen from ``theory_cfg.priors`` by K-fold
+    cross-validation on its own training ``transitions`` (pose ``i``'s five transitions in fold
+    ``i mod K``): the prior with the least mean validation loss (squared errors of the state
+    increments and the reward, each over its spread in ``transitions``) wins. A fixed prior
+    (``priors`` of one value) skips it.
+
+    A prior fixed for every size (``3/n`` per example) shrank the 5-example theory to constants
+    (``J = I``, ``ρ = 0``): no theory at all. Chosen this way, every size gets the prior its own
+    data support. All ``priors x K x 5`` fits are one stacked :class:`ActionModels` (a
+    "virtual action" each), trained for ``selection_steps`` steps of ``selection_batch_size`` each.
+
+    Returns ``(prior, {prior: validation loss})``.
+    """
+    priors = [float(p) for p in theory_cfg.priors]
+    if len(priors) == 1:
+        return priors[0], {}
+    n_poses = transitions.numel() // NUM_ACTIONS
+    folds = min(int(theory_cfg.folds), n_poses)
+    fold = torch.arange(transitions.numel()) // NUM_ACTIONS % folds
+    action = transitions["action"].argmax(-1)
+    split = {"train": ([], []), "valid": ([], [])}
+    for p in range(len(priors)):
+        for k in range(folds):
+            virtual = (p * folds + k) * NUM_ACTIONS
+            for name, rows in (("train", fold != k), ("valid", fold == k)):
+                rows = rows.nonzero().squeeze(-1)
+                split[name][0].append(rows)
+                split[name][1].append(virtual + action[rows])
+    n_virtual = len(priors) * folds * NUM_ACTIONS
+    train, valid = (_relabel(transitions, *split[name], n_virtual) for name in ("train", "valid"))
+    models = ActionModels(OBS_DIM, n_virtual, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
+    per_virtual = torch.tensor(priors).repeat_interleave(folds * NUM_ACTIONS)
+    models.fit(
+        train,
+        steps=theory_cfg.selection_steps,
+        batch_size=theory_cfg.selection_batch_size,
+        lr=theory_cfg.lr,
+        prior=per_virtual,
+        seed=theory_cfg.seed,
+    )
+    which = valid["action"].argmax(-1) // (folds * NUM_ACTIONS)
+    scale = _output_scale(models, transitions)
+    with torch.no_grad():
+        pred_obs, pred_rew = models(valid["observation"], valid["action"])
+        error = torch.cat(
+            [models.increments(valid["next", "observation"], pred_obs), pred_rew - valid["next", "reward"]], -1
+        )
+        loss = (error / scale).pow(2).mean(-1)
+    scores = {str(prior): loss[which == p].mean().item() for p, prior in enumerate(priors)}
+    best = min(priors, key=lambda prior: scores[str(prior)])
+    return best, scores
+
+
+def _relabel(transitions, rows: list, actions: list, n_virtual: int):
+    data = transitions[torch.cat(rows)].clone()
+    data["action"] = torch.nn.functional.one_hot(torch.cat(actions), n_virtual)
+    return data
+
+
+def _output_scale(models: ActionModels, transitions) -> torch.Tensor:
+    """The spread of the outputs (increments, reward) over all of a size's transitions: one
+    scale for every fold, so that a fold whose own rewards happen to be constant (a floored
+    normaliser) does not dominate the score."""
+    obs, nxt = transitions["observation"], transitions["next", "observation"]
+    out = torch.cat([models.increments(obs, nxt), transitions["next", "reward"]], -1)
+    return out.std(0, correction=0).clamp_min(1e-2)
+
+
 def load_theory(theory_cfg, size: int, task: dict, *, progress: bool = False) -> ActionModels:
     """The theory of ``size`` examples per action, trained first if it is missing."""
-    path = theory_path(theory_cfg.dir, size, task)
+    path = theory_path(theory_cfg, size, task)
     if not path.exists():
         train_theories(theory_cfg, task, [size], progress=progress)
     return ActionModels.load(path, obs_dim=OBS_DIM, num_actions=NUM_ACTIONS, task=task_config(**task))
@@ -113,7 +203,8 @@ def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path,
     results_dir = Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = results_dir / "fig3c.csv", results_dir / "fig3c.png"
-    fields = ["examples_per_action", "state_error", "reward_error", "jacobian_deviation", "reward_gradient_norm"]
+    fields = ["examples_per_action", "prior", "state_error", "reward_error"]
+    fields += ["jacobian_deviation", "reward_gradient_norm"]
     with atomic_write(csv_path, newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
         writer.writeheader()

@@ -7,10 +7,10 @@ checks the paper's four claims with numbers.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import hydra
+import numpy as np
 from omegaconf import DictConfig
 
 from ebnn_rl._utils import atomic_write, flatten, matches
@@ -19,25 +19,28 @@ from recipes import fig4_report as R
 
 @hydra.main(config_path="config", config_name="fig4", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    out = Path(cfg.results_dir)
+    if (out / "summary.md").exists() and not cfg.overwrite:
+        raise FileExistsError(f"{out} holds results already: pass overwrite=true to replace them, or a results_dir")
     runs = R.load_runs(cfg.sweep_dirs)
     groups = R.group(runs)
     curves = {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in groups.items()}
-    out = Path(cfg.results_dir)
+    scored = {cond: R.scores(members, cfg.window) for cond, members in groups.items()}
     out.mkdir(parents=True, exist_ok=True)
     R.write_curves_csv(runs, out / "fig4_curves.csv")
-    learners = sorted({c[0] for c in curves})
     sections = []
-    for learner in learners:
+    for learner in sorted({c[0] for c in curves}):
         suffix = "" if learner == "local_quadratic" else "_mlp"
         for weighting, tag, title in (("lob", "a", "with LOB*"), ("uniform", "b", "uniform slope weights")):
             if any(c[0] == learner and c[1] == weighting for c in curves):
                 name = f"fig4{tag}.png" if not suffix else f"fig4{suffix}{'' if weighting == 'lob' else '_uniform'}.png"
                 R.plot_curves(curves, learner, weighting, out / name, f"EBNN ({learner}), {title}")
-        claims = R.check_claims(curves, R.read_theory_errors(Path(cfg.fig3c)), learner=learner)
+        claims = R.check_claims(scored, R.read_theory_errors(Path(cfg.fig3c)), learner=learner, reps=cfg.reps)
         sections.append(_section(learner, claims))
-    tuning = R.load_runs(cfg.tuning_dirs) if cfg.tuning_dirs else []
+    tuning = tuning_table(R.load_runs(cfg.tuning_dirs)) if cfg.tuning_dirs else []
+    profile = profile_table(R.time_profile(cfg.sweep_dirs))
     with atomic_write(out / "summary.md") as f:
-        f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups)))
+        f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups), profile))
     print((out / "summary.md").read_text())
 
 
@@ -45,23 +48,54 @@ def _section(learner: str, claims: R.Claims) -> str:
     lines = [
         f"## {learner}",
         "",
-        "| weighting | theory (examples/action) | seeds | episodes to 50% | episodes to 80% | area | final |",
+        "| weighting | theory | seeds | episodes to 50% | episodes to 80% | area | final | P(area > inductive) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    lines.append("|---|---|---|---|---|---|---|")
     for r in claims.rows:
         if r["learner"] != learner:
             continue
-        e50, e80 = (R._fmt(r[k]) for k in ("episodes_to_50", "episodes_to_80"))
-        cells = (r["weighting"], r["theory_size"], r["seeds"], e50, e80, f"{r['area']:.3f}", f"{r['final']:.2f}")
+        to50, to80 = (_episodes(r[k], r[f"censored{k[2:]}"]) for k in ("to50", "to80"))
+        poi = r["poi"].fmt(2) if "poi" in r else "-"
+        cells = (r["weighting"], r["theory_size"], r["seeds"], to50, to80, r["area"], r["final"].fmt(2), poi)
         lines.append("| " + " | ".join(map(str, cells)) + " |")
-    headline = "n/a" if math.isnan(claims.headline) else f"{claims.headline:.2f}"
     lines += [
         "",
-        f"**Headline ratio** (episodes to 80%, inductive / EBNN with the most accurate theory): {headline}",
+        f"**Headline ratio** (episodes to 80%, inductive / EBNN with the most accurate theory, IQM over seeds, "
+        f"95% interval): {claims.headline.fmt(2)}",
         "",
     ]
     lines += [f"- {t}" for t in claims.text]
     return "\n".join(lines)
+
+
+def _episodes(e: R.Estimate, censored: int) -> str:
+    text = f"{e.point:.0f} [{e.low:.0f}, {e.high:.0f}]"
+    return text + (f" ({censored} censored)" if censored else "")
+
+
+def tuning_table(runs: list[R.Run]) -> list[str]:
+    """Every setting tried, per learner and weighting: the settings in which the tuning runs
+    differ (seeds and theories aside), the mean validation success over each run's curve, the
+    runs behind it, and the setting kept (:func:`fig4_report.kept_setting`)."""
+    lines = []
+    for (learner, weighting), members in sorted(R.by_kind(runs).items()):
+        tuned, scores, best = R.setting_scores(members)
+        theories = sorted({m.theory_size for m in members}) if weighting != "none" else ["-"]
+        seeds = sorted({m.seed for m in members})
+        lines += [
+            "",
+            f"### {learner}, weighting={weighting}: {', '.join(tuned) or 'one setting'} "
+            f"(theories {', '.join(map(str, theories))}; seeds {', '.join(map(str, seeds))})",
+            "",
+            "| " + " | ".join(tuned) + " | runs | mean validation success | kept |",
+            "|" + "---|" * (len(tuned) + 3),
+        ]
+        for key in sorted(
+            scores, key=lambda k: [(0, v, "") if isinstance(v, int | float) else (1, 0, str(v)) for v in k]
+        ):
+            cells = [*map(str, key), str(len(scores[key])), f"{np.mean(scores[key]):.3f}", "yes" if key == best else ""]
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 _REPORTED = ("learner.", "exploration.", "replay.", "episodes", "gamma", "lmbda", "explain.max_prediction_error")
@@ -84,13 +118,34 @@ def used_settings(groups: dict) -> list[str]:
     ]
 
 
-def _summary(sections, tuning: list[R.Run], runs: list[R.Run], notes: list[str], used: list[str]) -> str:
+def profile_table(totals: dict[str, dict[str, float]]) -> list[str]:
+    """Where the runs' time went, per learner: seconds per phase summed over runs, and shares."""
+    if not totals:
+        return []
+    phases = ("collect", "explain", "replay", "evaluate")
+    lines = ["| learner | runs | run time (s) | " + " | ".join(phases) + " | other |", "|" + "---|" * 7]
+    for learner, t in sorted(totals.items()):
+        other = t["run"] - sum(t.get(p, 0.0) for p in phases)
+        shares = [f"{t.get(p, 0.0):.0f} ({t.get(p, 0.0) / t['run']:.0%})" for p in phases]
+        lines.append(
+            f"| {learner} | {t['runs']} | {t['run']:.0f} | "
+            + " | ".join(shares)
+            + f" | {other:.0f} ({other / t['run']:.0%}) |"
+        )
+    return lines
+
+
+def _summary(sections, tuning, runs: list[R.Run], notes: list[str], used: list[str], profile=()) -> str:
     head = [
         "# Fig. 4: EBNN against purely inductive learning",
         "",
-        f"{len(runs)} runs. Curves: IQM over seeds of each run's test success, window-averaged over 3",
-        "evaluation points (centred); areas are the normalised area under that curve; 'episodes to x%' is the",
-        "first evaluated episode where it reaches x%. Statistics: rliable (Agarwal et al. 2021).",
+        f"{len(runs)} runs. Per run: the normalised area under its test-success curve, and the first evaluated",
+        "episode where its curve (window-averaged over 3 evaluation points, centred) reaches 50% / 80%; runs that",
+        "never do are censored at the budget (their count is given; a statistic over them is then a lower bound).",
+        "Per condition: the interquartile mean over seeds with its 95% stratified-bootstrap interval (rliable,",
+        "Agarwal et al. 2021); comparisons (ratio, differences, probability of improvement, rank correlation)",
+        "resample each condition's seeds independently. Claims are decided from the intervals of whole-curve",
+        "areas: 'undecided' where an interval straddles the line.",
         "",
         "",
     ]
@@ -98,33 +153,12 @@ def _summary(sections, tuning: list[R.Run], runs: list[R.Run], notes: list[str],
     if used:
         body += "\n\n## Settings the aggregated runs used (from each run's saved config)\n\n" + "\n".join(used) + "\n"
     if notes:
-        body += "\n\n## Fairness\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
+        body += "\n\n## Protocol\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
+    if profile:
+        body += "\n## Where the runs' time went (seconds summed over runs, from each run's timing.json)\n\n"
+        body += "\n".join(profile) + "\n"
     if tuning:
-        rows = ["", "## Settings tried (validation starts, never the test starts)", "",
-                "| learner | weighting | inductive_neighbours | ridge | e_max | theory | seed | mean success (curve) |",
-                "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        for r in sorted(
-            tuning,
-            key=lambda r: (
-                r.learner,
-                r.weighting,
-                r.settings["learner"].get("inductive_neighbours", 0),
-                r.settings["learner"].get("ridge", 0),
-            ),
-        ):
-            lr, e_max = r.settings["learner"], r.settings.get("explain", {}).get("max_prediction_error", "-")
-            theory = "-" if r.weighting == "none" else r.theory_size
-            cells = (
-                r.learner,
-                r.weighting,
-                lr.get("inductive_neighbours", "-"),
-                lr.get("ridge", "-"),
-                e_max,
-                theory,
-                r.seed,
-            )
-            rows.append("| " + " | ".join(map(str, cells)) + f" | {r.success.mean():.3f} |")
-        body += "\n".join(rows)
+        body += "\n## Settings tried (validation starts, never the test starts)\n" + "\n".join(tuning) + "\n"
     return "\n".join(head) + body + "\n"
 
 

@@ -1,14 +1,16 @@
 """Aggregation of training-run directories into the paper's Fig. 4: curves, statistics, claims.
 
 Pure functions over run records; ``recipes/fig4.py`` reads the config and writes the files.
-Statistics across seeds follow Agarwal et al. (2021): ``rliable``'s interquartile mean with
-stratified-bootstrap confidence intervals.
+Statistics across seeds follow Agarwal et al. (2021): per-run scores (area under the curve,
+episodes to 50% and 80%, censored at the budget), ``rliable``'s interquartile mean over seeds and
+stratified-bootstrap 95% intervals, also for the statistics that compare conditions (the headline
+ratio, area differences, probability of improvement, the rank correlation with theory error).
 """
 
 from __future__ import annotations
 
 import csv
-import math
+import json
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +65,20 @@ def load_runs(sweep_dirs) -> list[Run]:
     if not runs:
         raise FileNotFoundError(f"no run directories (metrics.csv) under {list(map(str, sweep_dirs))}")
     return runs
+
+
+def time_profile(sweep_dirs) -> dict[str, dict[str, float]]:
+    """Seconds per phase (collect, explain, replay, evaluate, and each run's whole time), summed
+    over every run's ``timing.json`` under ``sweep_dirs``, per learner; ``runs`` counts them."""
+    totals: dict[str, dict[str, float]] = {}
+    for sweep in sweep_dirs:
+        for path in sorted(Path(sweep).rglob("timing.json")):
+            learner = yaml.safe_load((path.parent / ".hydra" / "config.yaml").read_text())["learner"]["name"]
+            phases = totals.setdefault(learner, {"runs": 0})
+            phases["runs"] += 1
+            for phase, seconds in json.loads(path.read_text()).items():
+                phases[phase] = phases.get(phase, 0.0) + seconds
+    return totals
 
 
 def window_average(curve: np.ndarray, window: int) -> np.ndarray:
@@ -148,16 +164,125 @@ def aggregate(members: list[Run], window: int, reps: int, seed: int = 0) -> Curv
     return Curve(members[0].episodes, point["c"], interval["c"][0], interval["c"][1], len(members))
 
 
-def episodes_to(curve: Curve, threshold: float) -> float:
-    """First evaluated episode at which the aggregate curve reaches ``threshold`` (NaN if never)."""
-    hits = np.flatnonzero(curve.iqm >= threshold)
-    return float(curve.episodes[hits[0]]) if len(hits) else math.nan
+# ------------------------------------------------------------------------------ tuning
 
 
-def area(curve: Curve) -> float:
-    """Area under the success curve over the episodes, normalised by their span (in [0, 1])."""
-    x, y = curve.episodes.astype(float), curve.iqm
+def by_kind(runs: list[Run]) -> dict[tuple, list[Run]]:
+    """Runs by (learner, weighting): one tuning step each."""
+    kinds: dict[tuple, list[Run]] = {}
+    for run in runs:
+        kinds.setdefault((run.learner, run.weighting), []).append(run)
+    return kinds
+
+
+def setting_scores(members: list[Run]) -> tuple[list[str], dict[tuple, list[float]], tuple]:
+    """The tuned keys (the saved settings in which ``members`` differ, seeds and theories aside),
+    each setting's scores (one per run: mean validation success over its curve) and the setting
+    kept: the largest mean score, i.e. the mean over seeds and, for EBNN, over the theories."""
+    tuned = [d.split(":")[0] for d in settings_that_differ(members) if not d.startswith("theory_size:")]
+    scores: dict[tuple, list[float]] = {}
+    for m in members:
+        flat = flatten(m.settings)
+        scores.setdefault(tuple(flat.get(k) for k in tuned), []).append(float(m.success.mean()))
+    best = max(scores, key=lambda k: np.mean(scores[k]))
+    return tuned, scores, best
+
+
+def kept_setting(runs: list[Run]) -> dict:
+    """``{key: value}`` of the setting kept by one tuning step (its runs: one learner and weighting)."""
+    kinds = by_kind(runs)
+    if len(kinds) != 1:
+        raise ValueError(f"one tuning step at a time (one learner and weighting), got {sorted(kinds)}")
+    tuned, _, best = setting_scores(next(iter(kinds.values())))
+    return dict(zip(tuned, best))
+
+
+# ------------------------------------------------------------------------------ per-run scores
+
+
+@dataclass
+class Scores:
+    """One condition's scores, one entry per run (seed). Episodes to ``x`` are censored at the
+    budget (the last evaluated episode) for the runs that never reach ``x``: ``censored`` counts
+    them, and a statistic over censored values is a lower bound on the true one."""
+
+    area: np.ndarray
+    to50: np.ndarray
+    to80: np.ndarray
+    censored50: int
+    censored80: int
+    final: np.ndarray
+    budget: int
+
+
+def run_area(run: Run) -> float:
+    """Area under one run's success curve, normalised by the span of its episodes (in [0, 1])."""
+    x, y = run.episodes.astype(float), run.success.astype(float)
     return float(np.trapezoid(y, x) / (x[-1] - x[0])) if len(x) > 1 else float(y[0])
+
+
+def run_episodes_to(run: Run, threshold: float, window: int) -> tuple[float, bool]:
+    """First evaluated episode where the run's window-averaged curve reaches ``threshold``:
+    ``(episode, False)``, or ``(budget, True)`` (censored) if it never does."""
+    hits = np.flatnonzero(window_average(run.success, window) >= threshold)
+    return (float(run.episodes[hits[0]]), False) if len(hits) else (float(run.episodes[-1]), True)
+
+
+def scores(members: list[Run], window: int) -> Scores:
+    to = {t: [run_episodes_to(m, t, window) for m in members] for t in (0.5, 0.8)}
+    return Scores(
+        area=np.array([run_area(m) for m in members]),
+        to50=np.array([e for e, _ in to[0.5]]),
+        to80=np.array([e for e, _ in to[0.8]]),
+        censored50=sum(c for _, c in to[0.5]),
+        censored80=sum(c for _, c in to[0.8]),
+        final=np.array([m.success[-window:].mean() for m in members]),
+        budget=int(members[0].episodes[-1]),
+    )
+
+
+def iqm(x) -> float:
+    """Interquartile mean (rliable's ``aggregate_iqm``) of a 1-D sample."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(x, float)))
+
+
+@dataclass
+class Estimate:
+    point: float
+    low: float
+    high: float
+
+    def __str__(self) -> str:
+        return f"{self.point:.3f} [{self.low:.3f}, {self.high:.3f}]"
+
+    def fmt(self, digits: int = 3) -> str:
+        return f"{self.point:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+
+
+def estimate(statistic, *samples, reps: int, seed: int = 0) -> Estimate:
+    """``statistic(*samples)`` with its 95% stratified-bootstrap interval: rliable resamples each
+    condition's runs independently (``StratifiedIndependentBootstrap``), so statistics that
+    compare conditions with different seed counts (ratios, differences, rank correlations) get
+    one joint interval."""
+    from rliable import library as rly
+
+    arrays = [np.asarray(x, float)[:, None] for x in samples]  # [runs, 1 task] each
+
+    def func(*xs):
+        return np.array([statistic(*(x[:, 0] for x in xs))])
+
+    np.random.seed(seed)  # noqa: NPY002  (rliable draws its bootstrap from numpy's global generator)
+    point, interval = rly.get_interval_estimates({"x": arrays}, func, reps=reps)
+    return Estimate(float(point["x"][0]), float(interval["x"][0][0]), float(interval["x"][1][0]))
+
+
+def probability_of_improvement(x, y) -> float:
+    """P(a run of X scores above a run of Y), rliable's Mann-Whitney form (ties count a half)."""
+    from rliable import metrics
+
+    return float(metrics.probability_of_improvement(np.asarray(x)[:, None], np.asarray(y)[:, None]))
 
 
 def spearman(x, y) -> float:
@@ -166,82 +291,94 @@ def spearman(x, y) -> float:
     return float(spearmanr(x, y).statistic)
 
 
+# ------------------------------------------------------------------------------ the claims
+
+
 @dataclass
 class Claims:
     rows: list[dict]
-    headline: float
+    headline: Estimate
     text: list[str]
+    verdicts: list[str]
+
+
+MARGIN = 0.05  # "near the inductive curve": within 0.05 of its area
 
 
 def check_claims(
-    curves: dict[tuple, Curve], theory_error: dict[int, float], learner: str = "local_quadratic"
+    scored: dict[tuple, Scores], theory_error: dict[int, float], learner: str = "local_quadratic", reps: int = 2000
 ) -> Claims:
-    """The paper's four claims, each as numbers and a verdict."""
-    inductive = curves[(learner, "none", None)]
-    sizes = sorted(s for (lrn, w, s) in curves if lrn == learner and w == "lob")
+    """The paper's four claims, each decided from 95% bootstrap intervals over whole curves
+    (areas), never from a final point: ``holds``, ``does not hold``, or ``undecided`` when the
+    interval straddles the line."""
+    inductive = scored[(learner, "none", None)]
+    sizes = sorted(s for (lrn, w, s) in scored if lrn == learner and w == "lob")
     best, weakest = sizes[-1], sizes[0]
-    lob = {s: curves[(learner, "lob", s)] for s in sizes}
-    uniform = {s: curves[(learner, "uniform", s)] for s in sizes if (learner, "uniform", s) in curves}
-    a_ind = area(inductive)
-    text = []
+    lob = {s: scored[(learner, "lob", s)] for s in sizes}
+    uniform = {s: scored[(learner, "uniform", s)] for s in sizes if (learner, "uniform", s) in scored}
+
+    def area_gap(x: Scores) -> Estimate:
+        return estimate(lambda a, b: iqm(a) - iqm(b), x.area, inductive.area, reps=reps)
+
+    text, verdicts = [], []
     # (1) EBNN beats inductive learning
-    beats = [s for s in sizes if area(lob[s]) > a_ind]
-    e80_ind, e80_best = episodes_to(inductive, 0.8), episodes_to(lob[best], 0.8)
-    headline = e80_ind / e80_best if e80_best > 0 else math.nan
-    holds1 = area(lob[best]) > a_ind and (math.isnan(e80_ind) or e80_best < e80_ind)
+    headline = estimate(lambda a, b: iqm(a) / iqm(b), inductive.to80, lob[best].to80, reps=reps)
+    gap1 = area_gap(lob[best])
+    poi = estimate(probability_of_improvement, lob[best].area, inductive.area, reps=reps)
+    v1 = _decide(gap1.low > 0 and headline.low > 1, gap1.high < 0 or headline.high < 1)
+    censored = ""
+    if inductive.censored80:
+        censored = f" ({inductive.censored80} of {len(inductive.to80)} inductive runs never reached 80%: censored at "
+        censored += f"{inductive.budget}, so the ratio is a lower bound)"
     text.append(
-        f"(1) EBNN beats inductive learning: {_verdict(holds1)}. With the most accurate "
-        f"theory ({best}/action) EBNN reaches 80% after {_fmt(e80_best)} episodes against {_fmt(e80_ind)} "
-        f"(ratio {headline:.2f}); area under the curve {area(lob[best]):.3f} against {a_ind:.3f}; "
-        f"{len(beats)} of {len(sizes)} theories have a larger area than the inductive learner."
+        f"(1) EBNN beats inductive learning: {v1}. With the most accurate theory ({best}/action) the ratio of "
+        f"episodes to 80% (inductive / EBNN, IQM over seeds) is {headline.fmt(2)}{censored}; "
+        f"area difference {gap1}; probability that an EBNN run's area exceeds an inductive run's {poi.fmt(2)}."
     )
+    verdicts.append(v1)
     # (2) more accurate theories do better
-    errors = [theory_error[s] for s in sizes]
-    rho = spearman(errors, [area(lob[s]) for s in sizes])
+    if len(sizes) < 5:
+        v2, line = "undecided", f"only {len(sizes)} theories (at least five are needed)"
+    else:
+        errors = [theory_error[s] for s in sizes]
+        rho = estimate(lambda *a: spearman(errors, [iqm(x) for x in a]), *(lob[s].area for s in sizes), reps=reps)
+        v2 = _decide(rho.high < 0, rho.low > 0)
+        line = f"Spearman rank correlation of held-out theory error with LOB* area, {len(sizes)} theories: {rho.fmt(2)}"
+    text.append(f"(2) More accurate theories do better: {v2}. {line} (negative: lower error, larger area).")
+    verdicts.append(v2)
+    # (3) with LOB*, the weakest theory degrades gracefully to the inductive curve
+    gap3 = area_gap(lob[weakest])
+    v3 = _decide(gap3.low >= -MARGIN, gap3.high < -MARGIN)
     text.append(
-        f"(2) More accurate theories do better: {_verdict(rho < -0.5)}. Spearman rank "
-        f"correlation between held-out theory error and area under the LOB* curve: {rho:.2f} "
-        f"(negative: lower error, larger area)."
+        f"(3) With LOB*, EBNN degrades gracefully to the inductive curve: {v3}. Area with the weakest theory "
+        f"({weakest}/action) minus inductive area {gap3} ('holds': the interval lies above -{MARGIN}; 'does not "
+        f"hold': below it)."
     )
-    # (3) with LOB*, the weakest theories end near the inductive curve
-    gap = float(lob[weakest].iqm[-1] - inductive.iqm[-1])
-    text.append(
-        f"(3) With LOB*, EBNN degrades gracefully to the inductive curve: {_verdict(abs(gap) <= 0.1)}. "
-        f"Final success with the weakest theory ({weakest}/action) {lob[weakest].iqm[-1]:.2f} against "
-        f"inductive {inductive.iqm[-1]:.2f} (difference {gap:+.2f}; 'near' means within 0.10); area "
-        f"{area(lob[weakest]):.3f} against {a_ind:.3f}."
-    )
+    verdicts.append(v3)
     # (4) without LOB*, weak theories mislead
     if weakest in uniform:
-        worse = area(uniform[weakest]) < a_ind
+        gap4 = area_gap(uniform[weakest])
+        lob_vs_uniform = estimate(lambda a, b: iqm(a) - iqm(b), lob[weakest].area, uniform[weakest].area, reps=reps)
+        v4 = _decide(gap4.high < 0, gap4.low > 0)
         text.append(
-            f"(4) Without LOB*, weak theories do worse than inductive learning: {_verdict(worse)}. "
-            f"Area with uniform weights and the weakest theory {area(uniform[weakest]):.3f} against "
-            f"inductive {a_ind:.3f} (with LOB*: {area(lob[weakest]):.3f})."
+            f"(4) Without LOB*, weak theories do worse than inductive learning: {v4}. Area with uniform weights "
+            f"and the weakest theory minus inductive area {gap4}; LOB* minus uniform at that theory {lob_vs_uniform}."
         )
+        verdicts.append(v4)
     rows = []
-    for (lrn, weighting, size), curve in sorted(curves.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2] or 0)):
-        rows.append(
-            {
-                "learner": lrn,
-                "weighting": weighting,
-                "theory_size": "-" if size is None else size,
-                "seeds": curve.seeds,
-                "episodes_to_50": episodes_to(curve, 0.5),
-                "episodes_to_80": episodes_to(curve, 0.8),
-                "area": area(curve),
-                "final": float(curve.iqm[-1]),
-            }
-        )
-    return Claims(rows, headline, text)
+    for (lrn, weighting, size), sc in sorted(scored.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2] or 0)):
+        row = {"learner": lrn, "weighting": weighting, "theory_size": "-" if size is None else size}
+        row.update(seeds=len(sc.area), censored50=sc.censored50, censored80=sc.censored80, budget=sc.budget)
+        for name, values in (("to50", sc.to50), ("to80", sc.to80), ("area", sc.area), ("final", sc.final)):
+            row[name] = estimate(iqm, values, reps=reps)
+        if weighting != "none":
+            row["poi"] = estimate(probability_of_improvement, sc.area, inductive.area, reps=reps)
+        rows.append(row)
+    return Claims(rows, headline, text, verdicts)
 
 
-def _verdict(holds: bool) -> str:
-    return "holds" if holds else "does not hold"
-
-
-def _fmt(x: float) -> str:
-    return "never" if math.isnan(x) else f"{x:.0f}"
+def _decide(holds: bool, fails: bool) -> str:
+    return "holds" if holds else "does not hold" if fails else "undecided"
 
 
 def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: Path, title: str) -> None:

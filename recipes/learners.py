@@ -87,6 +87,18 @@ class LocalQuadraticLearner:
         self.q.load_state_dict(state["q"])
 
 
+class _WithParams(torch.nn.Module):
+    """``net`` run with the parameters ``params()`` returns (a TensorDict), e.g. a target network's."""
+
+    def __init__(self, net: torch.nn.Module, params):
+        super().__init__()
+        self._net, self._params = [net], params  # a list: not a second registration of net's parameters
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        with self._params().to_module(self._net[0]):
+            return self._net[0](observation)
+
+
 class MLPLearner:
     """A neural Q trained with EBNNLoss on ``[slices, T]`` batches from ``SliceSampler``."""
 
@@ -102,16 +114,27 @@ class MLPLearner:
                 activation_class=torch.nn.Tanh,
             ),
         )
-        self.greedy = QValueActor(net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
-        self.loss = EBNNLoss(self.greedy, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True)
+        actor = QValueActor(net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
+        self.loss = EBNNLoss(actor, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True)
         self.loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
         self.updater = SoftUpdate(self.loss, tau=c.tau)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
         self.updates = c.updates_per_sweep
         self.net = net
+        # The policy (acting and evaluation) reads the online network, or the Polyak-averaged
+        # target network: an average over the last ~1/tau updates, whose greedy actions do not
+        # flip with each step's noise.
+        if c.act_with not in ("online", "target"):
+            raise ValueError(f"learner.act_with must be 'online' or 'target', got {c.act_with!r}")
+        params = self.loss.target_value_network_params if c.act_with == "target" else self.loss.value_network_params
+        self._policy_params = params["module", "0", "module"]  # the actor's network: net's own parameters
+        self.greedy = QValueActor(
+            _WithParams(net, lambda: self._policy_params), in_keys=[keys.OBSERVATION], spec=action_spec,
+            action_space="one_hot",
+        )  # fmt: skip
 
     def action_values(self, observation: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad():
+        with torch.no_grad(), self._policy_params.to_module(self.net):
             return self.net(observation)
 
     def value_and_slope(self, observation, action):

@@ -8,6 +8,7 @@ file or the new one, never a part.
 from __future__ import annotations
 
 import csv
+import json
 import os
 from pathlib import Path
 
@@ -30,6 +31,13 @@ def write_metrics(rows: list[dict], path: Path) -> None:
         writer = csv.DictWriter(f, METRIC_FIELDS)
         writer.writeheader()
         writer.writerows(rows)
+
+
+def write_timing(seconds: dict, path: Path) -> None:
+    """``timing.json``: the run's seconds per phase (collect, explain, replay, evaluate) and in
+    all (``run``), summed over every session of a resumed run; the study's profile adds them up."""
+    with atomic_write(path) as f:
+        json.dump({k: round(v, 3) for k, v in sorted(seconds.items())}, f, indent=1)
 
 
 def resolved_config(cfg: DictConfig) -> dict:

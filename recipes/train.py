@@ -13,6 +13,7 @@ starts goes to ``<run_dir>/metrics.csv``; every episode's explanation goes to ``
 from __future__ import annotations
 
 import time
+from collections import Counter
 from pathlib import Path
 
 import hydra
@@ -44,7 +45,7 @@ def main(cfg: DictConfig) -> None:
         cfg.evaluation.test_starts, cfg.evaluation.test_seed, split=cfg.evaluation.split, **_arena(task)
     )
     evaluator = Evaluator(task, starts)
-    state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0}
+    state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0, "seconds": {}}
     checkpoint = run_dir / F.CHECKPOINT
     if cfg.resume and checkpoint.exists():
         state = _resume(checkpoint, cfg, learner, rb, egreedy, env)
@@ -53,9 +54,12 @@ def main(cfg: DictConfig) -> None:
         raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")
     logger = open_recording(run_dir, arena) if cfg.logging.rerun else None
     start_time = time.perf_counter() - state["wall_time_s"]
+    seconds = Counter(state.get("seconds", {}))  # time per phase: collect, explain, replay, evaluate
 
     def evaluate(episode: int) -> None:
+        clock = time.perf_counter()
         success = evaluator.success_rate(learner.action_values)
+        seconds["evaluate"] += time.perf_counter() - clock
         wall = round(time.perf_counter() - start_time, 3)
         state["metrics"].append(
             {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
@@ -70,18 +74,22 @@ def main(cfg: DictConfig) -> None:
     if state["episode"] == 0:
         evaluate(0)
     for episode in range(state["episode"] + 1, cfg.episodes + 1):
-        data, first, steps = T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
+        data, first, steps = T.train_episode(
+            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds
+        )
         state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if logger is not None and episode % cfg.logging.explanation_every == 0:
             record_episode(logger, learner, data, episode, first, arena)
         if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:
             evaluate(episode)
         if episode % cfg.checkpoint_every == 0 or episode == cfg.episodes:
+            state["seconds"] = dict(seconds)
             _checkpoint(checkpoint, cfg, state, learner, rb, egreedy, env, start_time, logger)
         bar.update()
     bar.close()
     if logger is not None:
         logger.shutdown()
+    F.write_timing({**seconds, "run": time.perf_counter() - start_time}, run_dir / "timing.json")
     last = state["metrics"][-1]
     print(
         f"{cfg.learner.name}, weighting={cfg.weighting}, theory {cfg.theory_size}/action: "

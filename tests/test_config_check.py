@@ -53,6 +53,8 @@ def test_the_default_config_passes(tmp_path):
         ("logging.explanation_every=0", "logging.explanation_every must be an integer >= 1"),
         ("theory.steps=0", "theory.steps must be an integer >= 1"),
         ("theory.lr=-1", "theory.lr must be a finite number > 0"),
+        ("theory.priors=[0.1,-1]", "theory.priors must be a non-empty list of non-negative numbers"),
+        ("theory.folds=1", "theory.folds must be an integer >= 2"),
         ("+task.step_limit=0", "task: step_limit must be a positive integer"),
         ("+task.colour=red", "task: unknown navigation task arguments: ['colour']"),
     ],
@@ -68,6 +70,7 @@ def test_each_bad_setting_is_named_with_its_allowed_range(tmp_path, override, me
     [
         ("learner.lr=0", "learner.lr must be a finite number > 0"),
         ("learner.tau=0", "learner.tau must be a finite number in (0, 1]"),
+        ("learner.act_with=best", "learner.act_with must be one of ('online', 'target')"),
         ("learner.slope_coef=-1", "learner.slope_coef must be a finite number >= 0"),
         ("learner.updates_per_sweep=0", "learner.updates_per_sweep must be an integer >= 1"),
     ],

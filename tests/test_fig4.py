@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import math
 import os
 import subprocess
 import sys
@@ -36,14 +35,17 @@ def ramp(reach_at: float, top: float = 1.0) -> np.ndarray:
     return np.clip(EPISODES / reach_at, 0, 1) * top
 
 
+SIZES_AND_REACH = ((5, 100), (13, 90), (80, 60), (510, 40), (8192, 20))
+
+
 @pytest.fixture
 def synthetic(tmp_path):
-    # inductive reaches 100% at episode 100; EBNN faster the more accurate the theory; without
-    # LOB* the weak theory is worse than inductive
+    # inductive reaches 100% at episode 100; EBNN faster the more accurate the theory (five
+    # theories); without LOB* the weak theory is worse than inductive
     seeds = (0, 1, 2)
     for seed in seeds:
         write_run(tmp_path / f"none/{seed}", weighting="none", seed=seed, success=ramp(100))
-        for size, reach in ((5, 100), (80, 60), (8192, 20)):
+        for size, reach in SIZES_AND_REACH:
             write_run(tmp_path / f"lob/{size}/{seed}", theory_size=size, seed=seed, success=ramp(reach))
         write_run(
             tmp_path / f"uniform/5/{seed}", weighting="uniform", theory_size=5, seed=seed, success=ramp(100, top=0.5)
@@ -52,33 +54,86 @@ def synthetic(tmp_path):
     return tmp_path
 
 
-def curves_of(folder, window=1):
+def scored_of(folder, window=1):
     runs = R.load_runs([folder])
-    return {cond: R.aggregate(members, window, reps=200) for cond, members in R.group(runs).items()}, runs
+    return {cond: R.scores(members, window) for cond, members in R.group(runs).items()}, runs
 
 
-def test_episodes_to_threshold_and_area(synthetic):
-    curves, runs = curves_of(synthetic)
-    assert len(runs) == 18
-    inductive = curves[("local_quadratic", "none", None)]
-    assert R.episodes_to(inductive, 0.5) == 50 and R.episodes_to(inductive, 0.8) == 80
-    best = curves[("local_quadratic", "lob", 8192)]
-    assert R.episodes_to(best, 0.8) == 20  # 16 rounded up to the next evaluation
-    assert math.isnan(R.episodes_to(curves[("local_quadratic", "uniform", 5)], 0.8))
-    assert R.area(inductive) == pytest.approx(0.5)
-    assert {c.seeds for c in curves.values()} == {3}
+ERRORS = {5: 0.2, 13: 0.15, 80: 0.1, 510: 0.05, 8192: 0.01}
+
+
+def test_per_run_scores_and_censoring(synthetic):
+    scored, runs = scored_of(synthetic)
+    assert len(runs) == 3 * 8
+    inductive = scored[("local_quadratic", "none", None)]
+    np.testing.assert_array_equal(inductive.to50, [50, 50, 50])
+    np.testing.assert_array_equal(inductive.to80, [80, 80, 80])
+    np.testing.assert_allclose(inductive.area, 0.5)
+    best = scored[("local_quadratic", "lob", 8192)]
+    np.testing.assert_array_equal(best.to80, [20, 20, 20])  # 16 rounded up to the next evaluation
+    weak_uniform = scored[("local_quadratic", "uniform", 5)]
+    assert weak_uniform.censored80 == 3 and weak_uniform.censored50 == 0
+    np.testing.assert_array_equal(weak_uniform.to80, [100, 100, 100])  # censored at the budget
+    assert {len(s.area) for s in scored.values()} == {3}
+
+
+def verdicts(claims) -> list[str]:
+    return claims.verdicts
 
 
 def test_claims_give_the_known_answers(synthetic):
-    curves, _ = curves_of(synthetic)
-    errors = {5: 0.2, 80: 0.1, 8192: 0.01}
-    claims = R.check_claims(curves, errors)
-    assert claims.headline == pytest.approx(80 / 20)
-    verdicts = [t.split(":")[1].split(".")[0].strip() for t in claims.text]
-    assert verdicts == ["holds", "holds", "holds", "holds"]
+    scored, _ = scored_of(synthetic)
+    claims = R.check_claims(scored, ERRORS, reps=200)
+    assert claims.headline.point == pytest.approx(80 / 20)
+    assert verdicts(claims) == ["holds", "holds", "holds", "holds"]
     # reversing the accuracy ordering breaks claim (2) and only it
-    reversed_claims = R.check_claims(curves, {5: 0.01, 80: 0.1, 8192: 0.2})
-    assert [t.split(":")[1].split(".")[0].strip() for t in reversed_claims.text][1] == "does not hold"
+    reversed_errors = {s: 1 - e for s, e in ERRORS.items()}
+    assert verdicts(R.check_claims(scored, reversed_errors, reps=200)) == ["holds", "does not hold", "holds", "holds"]
+    # fewer than five theories: claim (2) is not decided from a handful of points
+    few = {k: v for k, v in scored.items() if k[2] not in (13, 510)}
+    assert verdicts(R.check_claims(few, ERRORS, reps=200))[1] == "undecided"
+    row = next(r for r in claims.rows if r["weighting"] == "uniform" and r["theory_size"] == 5)
+    assert row["censored80"] == 3 and row["poi"].point == 0.0  # every uniform run below every inductive one
+
+
+def test_intervals_widen_with_seed_noise_and_straddling_is_undecided(tmp_path):
+    # the weakest theory's seeds fall either side of the inductive curve: no verdict on (3)
+    for seed in range(6):
+        write_run(tmp_path / f"none/{seed}", weighting="none", seed=seed, success=ramp(60 + 10 * (seed % 3)))
+        reach = (30, 100, 100)[seed % 3]
+        write_run(tmp_path / f"lob5/{seed}", theory_size=5, seed=seed, success=ramp(reach, top=0.6 + 0.4 * (seed % 2)))
+        for size, reach in SIZES_AND_REACH[1:]:
+            write_run(tmp_path / f"lob/{size}/{seed}", theory_size=size, seed=seed, success=ramp(reach))
+    scored, _ = scored_of(tmp_path)
+    claims = R.check_claims(scored, ERRORS, reps=500)
+    assert claims.verdicts[2] == "undecided", claims.text[2]
+    area = next(r for r in claims.rows if r["theory_size"] == 5)["area"]
+    assert area.low < area.point < area.high and area.high - area.low > 0.05
+    assert len(claims.verdicts) == 3  # no uniform runs: claim (4) is not made up
+
+
+def test_estimate_resamples_conditions_independently():
+    a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([2.0, 2.0])
+    est = R.estimate(lambda x, y: x.mean() / y.mean(), a, b, reps=300)
+    assert est.point == pytest.approx(1.25) and est.low < 1.25 < est.high
+    assert R.estimate(np.mean, b, reps=50).low == 2.0  # no spread, no interval
+
+
+def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
+    from recipes.fig4 import tuning_table
+
+    for k, reach in ((9, 80), (40, 30)):
+        for seed in (100, 101, 102):
+            folder = tmp_path / f"k{k}/{seed}"
+            write_run(folder, weighting="none", seed=seed, success=ramp(reach))
+            path = folder / ".hydra" / "config.yaml"
+            cfg = yaml.safe_load(path.read_text())
+            cfg["learner"]["inductive_neighbours"] = k
+            path.write_text(yaml.safe_dump(cfg))
+    lines = tuning_table(R.load_runs([tmp_path]))
+    rows = [x for x in lines if x.startswith("| 9 ") or x.startswith("| 40 ")]
+    assert len(rows) == 2 and rows[1].endswith("| yes |") and not rows[0].endswith("| yes |")
+    assert "| 3 |" in rows[0]  # three seeds behind each setting
 
 
 def test_window_average():
@@ -98,8 +153,8 @@ def test_quick_sweep_end_to_end(tmp_path):
     """Two theories, one seed, a few episodes: the joblib launcher, then the aggregation."""
     theories, sweep = tmp_path / "theories", tmp_path / "multirun"
     common = [
-        f"theory.dir={theories}", "theory.steps=200", "theory.held_out_per_action=100", "episodes=4",
-        "evaluation.eval_every=2", "evaluation.test_starts=10", "seed=0", "hydra.launcher.n_jobs=2",
+        f"theory.dir={theories}", "theory.steps=200", "theory.selection_steps=100", "theory.held_out_per_action=100",
+        "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10", "seed=0", "hydra.launcher.n_jobs=2",
     ]  # fmt: skip
     env = dict(os.environ, MUJOCO_GL="disable")
     train = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m"]
@@ -116,7 +171,7 @@ def test_quick_sweep_end_to_end(tmp_path):
     results = tmp_path / "results"
     out = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
-         f"fig3c={fig3c}", "reps=100", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
+         f"fig3c={fig3c}", "reps=100", "tuning_dirs=[]", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
@@ -124,11 +179,17 @@ def test_quick_sweep_end_to_end(tmp_path):
         assert (results / name).stat().st_size > 0
     summary = (results / "summary.md").read_text()
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
+    again = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
+         f"fig3c={fig3c}", "reps=100", "tuning_dirs=[]", f"hydra.run.dir={tmp_path / 'fig4_out2'}"],
+        env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode != 0 and "overwrite=true" in again.stderr  # committed results are never replaced
     used = summary.split("## Settings the aggregated runs used")[1]  # read from the runs, not from config text
     # one inductive component: the same neighbourhood and ridge for EBNN and the inductive learner
     for weighting in ("lob", "none"):
         line = next(x for x in used.splitlines() if x.startswith(f"- local_quadratic, {weighting}: "))
-        assert "learner.inductive_neighbours=40" in line and "learner.ridge=0.1" in line
+        assert "learner.inductive_neighbours=20" in line and "learner.ridge=0.1" in line
     with open(results / "fig4_curves.csv") as f:
         assert len(list(csv.DictReader(f))) == 5 * 3  # five runs, three evaluations each
 

@@ -79,3 +79,29 @@ def test_the_neural_q_is_continuous_across_the_bearing_cut():
     shifted[1, 3] -= h
     fd = (value - learner.value_and_slope(shifted, action)[0]) / h
     torch.testing.assert_close(torch.stack([slope[0, 1], slope[1, 3]]), fd, atol=1e-2, rtol=1e-2)
+
+
+@pytest.mark.parametrize("act_with", ["online", "target"])
+def test_the_neural_policy_reads_the_network_it_is_told_to(act_with):
+    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+        cfg = compose("train", overrides=["learner=mlp", f"learner.act_with={act_with}"])
+    from envs.torchrl_env import make_env
+    from recipes.learners import MLPLearner
+
+    env = make_env(seed=0)
+    learner = MLPLearner(cfg, env.action_spec)
+    with torch.no_grad():  # the target network drifts from the online one
+        for p in learner.loss.target_value_network_params.values(True, True):
+            if p.dtype.is_floating_point:
+                p.mul_(1.5)
+    obs = torch.randn(6, 4)
+    online = learner.net(obs)
+    chosen = learner.action_values(obs)
+    if act_with == "online":
+        torch.testing.assert_close(chosen, online)
+    else:
+        assert (chosen - online).abs().max() > 1e-3
+    td = env.reset()
+    torch.testing.assert_close(learner.greedy(td)["action_value"], learner.action_values(td["observation"]))
+    # the policy's parameters are the loss's own: one copy, trained by the optimiser
+    assert sum(p.numel() for p in learner.greedy.parameters()) == 0

@@ -233,19 +233,22 @@ def test_reward_head_of_a_good_theory():
 
 def test_three_size_recipe_errors_fall(tmp_path):
     cfg = OmegaConf.create(
-        {"hidden": 12, "steps": 800, "batch_size": 128, "lr": 0.01, "prior": 1.0, "held_out_per_action": 300}
+        {"hidden": 12, "steps": 800, "batch_size": 128, "lr": 0.01, "priors": [1.0], "held_out_per_action": 300}
     )
     cfg.seed, cfg.dir = 0, str(tmp_path / "theories")
     rows = train_theories(cfg, {}, [5, 80, 1286])
     state, reward = [r["state_error"] for r in rows], [r["reward_error"] for r in rows]
     assert state[0] > state[1] > state[2] and reward[0] > reward[1] > reward[2], rows
     csv_path, png_path = write_fig3c(rows, tmp_path / "results")
-    header = "examples_per_action,state_error,reward_error,jacobian_deviation,reward_gradient_norm"
+    header = "examples_per_action,prior,state_error,reward_error,jacobian_deviation,reward_gradient_norm"
     assert csv_path.read_text().splitlines()[0] == header
     assert rows[2]["jacobian_deviation"] > 0.01 and rows[2]["reward_gradient_norm"] > 0.01
     assert png_path.stat().st_size > 10_000
     # reuse: the saved theory is loaded, not retrained
-    assert theory_path(cfg.dir, 80, {}).exists()
+    assert theory_path(cfg, 80, {}).exists()
+    other = cfg.copy()
+    other.steps = 801
+    assert theory_path(other, 80, {}) != theory_path(cfg, 80, {})  # another setting, another file
     assert load_theory(cfg, 80, {}).metadata["held_out_state_error"] == rows[1]["state_error"]
 
 
@@ -279,3 +282,32 @@ def test_explanation_size_of_no_theory_is_zero():
     models.reset_parameters()
     size = explanation_size(models, data)
     assert size["jacobian_deviation"] > 0.01 and size["reward_gradient_norm"] > 0.001
+
+
+def test_prior_is_chosen_by_cross_validation_on_the_training_examples_alone():
+    from recipes.domain_theory import select_prior
+
+    cfg = OmegaConf.create(
+        {"hidden": 12, "lr": 0.01, "priors": [0.01, 100.0], "folds": 3, "selection_steps": 300,
+         "selection_batch_size": 64, "seed": 0}
+    )  # fmt: skip
+    data = collect_transitions(30, seed=0)
+    prior, scores = select_prior(cfg, data)
+    assert set(scores) == {"0.01", "100.0"}
+    assert prior == 0.01 and scores["0.01"] < scores["100.0"]  # a prior that flattens the model loses
+    cfg.priors = [3.0]
+    assert select_prior(cfg, data) == (3.0, {})  # one prior: nothing to choose
+
+
+def test_the_smallest_theory_is_a_model_not_a_constant():
+    """The prior per size keeps a 5-example theory from being shrunk to J = I (no theory)."""
+    from recipes.domain_theory import explanation_size, select_prior
+
+    cfg = OmegaConf.create(
+        {"hidden": 12, "lr": 0.01, "priors": [0.01, 0.1, 1.0, 3.0], "folds": 5, "selection_steps": 500,
+         "selection_batch_size": 128, "seed": 0}
+    )  # fmt: skip
+    data = collect_transitions(5, seed=0)
+    prior, _ = select_prior(cfg, data)
+    models = ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data, steps=1000, prior=prior)
+    assert explanation_size(models, collect_transitions(100, seed=1))["jacobian_deviation"] > 0.05

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import shutil
 import signal
@@ -21,7 +22,7 @@ from recipes.recording import rerun_cli
 pytestmark = pytest.mark.slow  # every test here runs the recipe in subprocesses
 ROOT = Path(__file__).resolve().parents[1]
 # a small theory, trained once for the whole module into its own folder
-THEORY = ["theory.steps=300", "theory.held_out_per_action=200", "theory_size=80"]
+THEORY = ["theory.steps=300", "theory.selection_steps=100", "theory.held_out_per_action=200", "theory_size=80"]
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +77,9 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
         assert counts[path] == 6
     assert counts["/metrics/success_rate"] == 4
     assert np.isfinite(values).all()
+    timing = json.loads((local_run / "timing.json").read_text())  # the study's profile sums these
+    phases = ("collect", "explain", "replay", "evaluate")
+    assert set(timing) == {*phases, "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
 
 
 def test_smoke_run_mlp(tmp_path, theory_dir):

@@ -3,9 +3,9 @@ name: local_quadratic
 neighbours: 3
 # The inductive component, configured once for EBNN and the inductive learner alike (EBNN adds only
 # what is about slopes): the values-only neighbourhood as slopes lose trust, and the curvature ridge.
-# 40 and 0.1 were the inductive learner's best on the validation starts in the previous round's grid
-# (unbounded fits, one seed); retune with +sweep=tune_inductive.
-inductive_neighbours: 40
+# 20 and 0.1 won the tuning protocol's step 1 on the inductive learner (sweep/tune_inductive.yaml:
+# validation starts, seeds 100-102, 6 settings; recipes/results/summary.md lists them all).
+inductive_neighbours: 20
 ridge: 0.1
 epsilon: 0.01
 bounded: true               # untrusted fits stay within their neighbours' values (an averager; see LocalQuadraticQ)

@@ -1,14 +1,16 @@
 # @package _global_
-# The paper's Fig. 4 grid: nine theories x {lob, uniform} x seeds, plus the inductive learner.
+# The paper's Fig. 4, local quadratic Q: the weakest and the best theory x {lob, uniform} x 10
+# seeds here; the seven middle theories (LOB*, 5 seeds) in sweep/fig4_middle.yaml; the inductive
+# learner (10 seeds) in sweep/fig4_inductive.yaml; the neural Q in sweep/fig4_mlp*.yaml. One
+# sweep directory for all of them: python recipes/fig4.py aggregates it.
 #   python recipes/train.py -m +sweep=fig4                        # local processes (joblib)
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray     # a Ray cluster (hydra-ray-launcher)
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=submitit_slurm   # SLURM (hydra-submitit-launcher)
-# The inductive learner (weighting=none) does not read its theory, so its runs are repeated per
-# theory by the grid only in name: fig4.py treats all of them as one condition. To save its
-# cost, the grid puts `none` beside `lob` and `uniform` for the most accurate theory only
-# (sweep/fig4_inductive.yaml).
+# Reporting seeds 0-9; tuning used 100-102 and the validation starts (sweep/tune_*.yaml).
 defaults:
   - override /hydra/launcher: joblib
+# 120 episodes: on the tuning runs the inductive local quadratic learner, the slowest, is flat
+# from about episode 60; the budget doubles that.
 episodes: 120
 # The learner's settings are its config group's, shared by EBNN and the inductive learner.
 logging:
@@ -20,8 +22,8 @@ hydra:
     subdir: ${learner.name}/${weighting}/theory_${theory_size}/seed_${seed}
   sweeper:
     params:
-      theory_size: 5,13,32,80,202,510,1286,3243,8192
+      theory_size: 5,8192
       weighting: lob,uniform
-      seed: 0,1,2
-# joblib's default n_jobs=-1 uses every core; other launchers take their own settings
-# (hydra.launcher.ray.init.address=auto for a Ray cluster; partition etc. for submitit_slurm).
+      seed: range(10)
+# joblib's default n_jobs=-1 uses every core (one thread each); other launchers take their own
+# settings (hydra.launcher.ray.init.address=auto for a Ray cluster; partition etc. for submitit_slurm).

@@ -1,5 +1,5 @@
 # @package _global_
-# The purely inductive learner of Fig. 4 (the bold grey line), same settings, slopes off.
+# The purely inductive learner of Fig. 4 (the bold grey line), same settings, slopes off, 10 seeds.
 defaults:
   - fig4
 hydra:
@@ -7,4 +7,4 @@ hydra:
     params:
       theory_size: 8192
       weighting: none
-      seed: 0,1,2
+      seed: range(10)

@@ -1,5 +1,5 @@
 # @package _global_
-# The neural inductive learner (slopes off), the baseline of sweep/fig4_mlp.yaml.
+# The neural inductive learner (slopes off), the baseline of sweep/fig4_mlp.yaml, 10 seeds.
 defaults:
   - fig4_mlp
 hydra:
@@ -7,4 +7,4 @@ hydra:
     params:
       theory_size: 8192
       weighting: none
-      seed: 0,1,2
+      seed: range(10)

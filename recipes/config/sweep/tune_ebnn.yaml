@@ -1,8 +1,8 @@
 # @package _global_
 # The tuning protocol, step 2: EBNN's own setting, LOB*'s e_max (max_prediction_error), scored by
-# the mean over a weak (13 examples: the 5-example theory is no theory at all), a middle and the
-# best theory so that it serves all nine; validation
-# starts, tuning seeds disjoint from the reporting seeds, as many settings as step 1 (6).
+# the mean over a weak (13 examples; the weakest, 5, is left to the report), a middle and the best
+# theory so that it serves all nine; validation starts, tuning seeds disjoint from the reporting
+# seeds, as many settings as step 1 (6).
 #   python recipes/train.py -m +sweep=tune_ebnn
 defaults:
   - override /hydra/launcher: joblib

@@ -5,7 +5,10 @@ hidden: 12
 steps: 10000         # fixed budget of Adam steps (cosine schedule), the same for every size
 batch_size: 1024     # transitions per action per step (all of them below that)
 lr: 0.01
-prior: 3.0           # Gaussian weight prior: penalty prior / n per example (monotone Fig. 3c; see README)
+priors: [0.01, 0.1, 1.0, 3.0]   # Gaussian weight prior (penalty prior / n per example), one chosen per size
+folds: 5                       # ... by 5-fold cross-validation on that size's own training examples
+selection_steps: 2000          # Adam steps of the cross-validation fits (all folds and priors at once)
+selection_batch_size: 128
 held_out_per_action: 2000   # 10,000 held-out transitions
 seed: 0
 dir: ${oc.env:EBNN_CACHE,${oc.env:HOME}/.cache/ebnn_rl}/theories
