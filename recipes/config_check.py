@@ -98,6 +98,7 @@ def check_config(cfg: DictConfig) -> None:
     c.number("explain.reward_scale", 0, open_low=True)
     c.positive_vector("explain.state_scale", OBS_DIM)
     _check_theory(c)
+    imagined = _check_planner(c)
     task = OmegaConf.to_container(cfg.task)
     try:
         step_limit = navigation.task_config(**task)["step_limit"]
@@ -105,11 +106,12 @@ def check_config(cfg: DictConfig) -> None:
     except (TypeError, ValueError) as error:
         c.problems.append(f"task: {error}")
         step_limit = None
-    if None not in (capacity, episodes, step_limit) and capacity < episodes * step_limit:
+    if None not in (capacity, episodes, step_limit, imagined) and capacity < episodes * (step_limit + imagined):
+        per_episode = f"(task.step_limit + {imagined} imagined)" if imagined else "task.step_limit"
         c.problems.append(
-            f"replay.capacity must hold every step of the run (episodes x task.step_limit = {episodes} x "
-            f"{step_limit} = {episodes * step_limit}), got {capacity}: replay re-targets every stored episode, "
-            "so a storage that wraps around would drop episodes mid-run"
+            f"replay.capacity must hold every step of the run (episodes x {per_episode} = {episodes} x "
+            f"{step_limit + imagined} = {episodes * (step_limit + imagined)}), got {capacity}: replay re-targets "
+            "every stored episode, so a storage that wraps around would drop episodes mid-run"
         )
     if c.problems:
         raise ValueError("bad training config:\n  " + "\n  ".join(c.problems))
@@ -134,6 +136,20 @@ def _check_learner(c: _Checker) -> None:
         c.number("learner.slope_coef", 0)
         c.number("learner.tau", 0, 1, open_low=True)
         c.choice("learner.act_with", ("online", "target"))
+
+
+def _check_planner(c: _Checker) -> int | None:
+    """The planner's settings; returns the most imagined steps per episode (``None`` if unknown)."""
+    c.choice("planner.name", ("none", "dyna", "lookahead"))
+    name = c.get("planner.name")
+    if name == "lookahead":
+        c.integer("planner.depth", 0)
+        c.number("planner.terminal_reward", 0, open_low=True)
+    if name == "dyna":
+        rollouts, horizon = c.integer("planner.rollouts", 1), c.integer("planner.horizon", 1)
+        c.number("planner.terminal_reward", 0, open_low=True)
+        return None if None in (rollouts, horizon) else rollouts * horizon
+    return 0
 
 
 def _check_theory(c: _Checker) -> None:

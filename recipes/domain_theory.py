@@ -93,15 +93,7 @@ def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
     metadata. The held-out set is only ever used for Fig. 3c's errors."""
     start = time.perf_counter()
     prior, scores = select_prior(theory_cfg, transitions)
-    models = ActionModels(OBS_DIM, NUM_ACTIONS, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
-    models.fit(
-        transitions,
-        steps=theory_cfg.steps,
-        batch_size=theory_cfg.batch_size,
-        lr=theory_cfg.lr,
-        prior=prior,
-        seed=theory_cfg.seed,
-    )
+    models = _fit(theory_cfg, transitions, NUM_ACTIONS, prior, theory_cfg.steps, theory_cfg.batch_size)
     errors = models.evaluate(held_out)
     models.metadata.update(
         prior=prior,
@@ -147,16 +139,9 @@ def select_prior(theory_cfg, transitions) -> tuple[float, dict[str, float]]:
                 split[name][1].append(virtual + action[rows])
     n_virtual = len(priors) * folds * NUM_ACTIONS
     train, valid = (_relabel(transitions, *split[name], n_virtual) for name in ("train", "valid"))
-    models = ActionModels(OBS_DIM, n_virtual, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
     per_virtual = torch.tensor(priors).repeat_interleave(folds * NUM_ACTIONS)
-    models.fit(
-        train,
-        steps=theory_cfg.selection_steps,
-        batch_size=theory_cfg.selection_batch_size,
-        lr=theory_cfg.lr,
-        prior=per_virtual,
-        seed=theory_cfg.seed,
-    )
+    steps, batch = theory_cfg.selection_steps, theory_cfg.selection_batch_size
+    models = _fit(theory_cfg, train, n_virtual, per_virtual, steps, batch)
     which = valid["action"].argmax(-1) // (folds * NUM_ACTIONS)
     scale = _output_scale(models, transitions)
     with torch.no_grad():
@@ -168,6 +153,13 @@ def select_prior(theory_cfg, transitions) -> tuple[float, dict[str, float]]:
     scores = {str(prior): loss[which == p].mean().item() for p, prior in enumerate(priors)}
     best = min(priors, key=lambda prior: scores[str(prior)])
     return best, scores
+
+
+def _fit(theory_cfg, transitions, num_actions: int, prior, steps: int, batch_size: int) -> ActionModels:
+    models = ActionModels(OBS_DIM, num_actions, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
+    return models.fit(
+        transitions, steps=steps, batch_size=batch_size, lr=theory_cfg.lr, prior=prior, seed=theory_cfg.seed
+    )
 
 
 def _relabel(transitions, rows: list, actions: list, n_virtual: int):

@@ -36,7 +36,8 @@ def main(cfg: DictConfig) -> None:
                 name = f"fig4{tag}.png" if not suffix else f"fig4{suffix}{'' if weighting == 'lob' else '_uniform'}.png"
                 R.plot_curves(curves, learner, weighting, out / name, f"EBNN ({learner}), {title}")
         claims = R.check_claims(scored, R.read_theory_errors(Path(cfg.fig3c)), learner=learner, reps=cfg.reps)
-        sections.append(_section(learner, claims))
+        gains = {c: R.late_gain(curve) for c, curve in curves.items() if c[0] == learner}
+        sections.append(_section(learner, claims, gains))
     tuning = tuning_table(R.load_runs(cfg.tuning_dirs)) if cfg.tuning_dirs else []
     profile = profile_table(R.time_profile(cfg.sweep_dirs))
     with atomic_write(out / "summary.md") as f:
@@ -44,7 +45,7 @@ def main(cfg: DictConfig) -> None:
     print((out / "summary.md").read_text())
 
 
-def _section(learner: str, claims: R.Claims) -> str:
+def _section(learner: str, claims: R.Claims, gains: dict) -> str:
     lines = [
         f"## {learner}",
         "",
@@ -65,6 +66,13 @@ def _section(learner: str, claims: R.Claims) -> str:
         "",
     ]
     lines += [f"- {t}" for t in claims.text]
+    if gains:
+        worst = max(gains, key=gains.get)
+        lines += [
+            "",
+            f"Budget check: over the last quarter of the budget the IQM curves rose by at most {gains[worst]:+.2f} "
+            f"({worst[1]}, theory {worst[2] or '-'}); median {np.median(list(gains.values())):+.2f}.",
+        ]
     return "\n".join(lines)
 
 
@@ -122,8 +130,10 @@ def profile_table(totals: dict[str, dict[str, float]]) -> list[str]:
     """Where the runs' time went, per learner: seconds per phase summed over runs, and shares."""
     if not totals:
         return []
-    phases = ("collect", "explain", "replay", "evaluate")
-    lines = ["| learner | runs | run time (s) | " + " | ".join(phases) + " | other |", "|" + "---|" * 7]
+    phases = [
+        p for p in ("collect", "explain", "imagine", "replay", "evaluate") if any(p in t for t in totals.values())
+    ]
+    lines = ["| learner | runs | run time (s) | " + " | ".join(phases) + " | other |", "|" + "---|" * (len(phases) + 4)]
     for learner, t in sorted(totals.items()):
         other = t["run"] - sum(t.get(p, 0.0) for p in phases)
         shares = [f"{t.get(p, 0.0):.0f} ({t.get(p, 0.0) / t['run']:.0%})" for p in phases]

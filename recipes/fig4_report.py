@@ -151,13 +151,13 @@ class Curve:
 
 def aggregate(members: list[Run], window: int, reps: int, seed: int = 0) -> Curve:
     """IQM over seeds of the window-averaged curves, with 95% stratified-bootstrap intervals."""
+    import scipy.stats
     from rliable import library as rly
-    from rliable import metrics
 
     scores = np.stack([window_average(m.success, window) for m in members])  # [seeds, evals]
 
-    def iqm_per_point(x):
-        return np.array([metrics.aggregate_iqm(x[:, [t]]) for t in range(x.shape[1])])
+    def iqm_per_point(x):  # rliable's aggregate_iqm of each column, in one call
+        return scipy.stats.trim_mean(x, proportiontocut=0.25, axis=0)
 
     np.random.seed(seed)  # noqa: NPY002  (rliable draws its bootstrap from numpy's global generator)
     point, interval = rly.get_interval_estimates({"c": scores}, iqm_per_point, reps=reps)
@@ -213,6 +213,15 @@ class Scores:
     censored80: int
     final: np.ndarray
     budget: int
+
+
+def late_gain(curve: Curve, fraction: float = 0.25) -> float:
+    """How much the aggregate curve still rose over the last ``fraction`` of the budget: the mean
+    of its last three points minus the mean of the three points ending where that stretch starts
+    (near 0: the curve has flattened within the budget)."""
+    start = curve.episodes[-1] - fraction * (curve.episodes[-1] - curve.episodes[0])
+    cut = int(np.searchsorted(curve.episodes, start, side="right"))
+    return float(curve.iqm[-3:].mean() - curve.iqm[max(0, cut - 3) : cut].mean())
 
 
 def run_area(run: Run) -> float:

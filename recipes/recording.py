@@ -45,10 +45,11 @@ def repair_recording(path: Path) -> None:
     os.replace(fixed, path)
 
 
-def record_episode(logger: RerunLogger, learner, data: TensorDictBase, episode_index: int, start: int, arena) -> None:
-    """The explanation of the episode stored at ``data[start:]`` (targets from the latest replay);
-    ``start`` is also its first environment step in the run."""
-    episode = data[start:]
+def record_episode(
+    logger: RerunLogger, learner, episode: TensorDictBase, episode_index: int, start: int, arena
+) -> None:
+    """The explanation of one real ``episode`` as stored (targets from the latest replay), whose
+    first step is the run's environment step ``start``."""
     value, slope = learner.value_and_slope(episode["observation"], episode["action"])
     log_explanation(
         logger.recording,

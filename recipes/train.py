@@ -40,7 +40,9 @@ def main(cfg: DictConfig) -> None:
     arena, step_limit = env.arena, navigation.task_config(**task)["step_limit"]
     rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
     learner = T.make_learner(cfg, env.action_spec)
-    policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
+    greedy, action_values = T.make_greedy(cfg, learner, theory)
+    policy, egreedy = T.make_exploration(cfg, greedy, env.action_spec)
+    dyna = T.make_dyna(cfg, learner, theory)
     starts = navigation.start_poses(
         cfg.evaluation.test_starts, cfg.evaluation.test_seed, split=cfg.evaluation.split, **_arena(task)
     )
@@ -58,7 +60,7 @@ def main(cfg: DictConfig) -> None:
 
     def evaluate(episode: int) -> None:
         clock = time.perf_counter()
-        success = evaluator.success_rate(learner.action_values)
+        success = evaluator.success_rate(action_values)
         seconds["evaluate"] += time.perf_counter() - clock
         wall = round(time.perf_counter() - start_time, 3)
         state["metrics"].append(
@@ -75,11 +77,11 @@ def main(cfg: DictConfig) -> None:
         evaluate(0)
     for episode in range(state["episode"] + 1, cfg.episodes + 1):
         data, first, steps = T.train_episode(
-            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds
+            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna
         )
-        state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if logger is not None and episode % cfg.logging.explanation_every == 0:
-            record_episode(logger, learner, data, episode, first, arena)
+            record_episode(logger, learner, data[first : first + steps], episode, state["env_steps"], arena)
+        state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:
             evaluate(episode)
         if episode % cfg.checkpoint_every == 0 or episode == cfg.episodes:

@@ -15,9 +15,10 @@ from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
 from torchrl.envs import Compose, ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule
 
+from ebnn_rl.planning import DynaImagination, LookaheadPolicy
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
 from envs.torchrl_env import make_env
-from recipes.domain_theory import load_theory
+from recipes.domain_theory import NUM_ACTIONS, load_theory
 from recipes.learners import LocalQuadraticLearner, MLPLearner
 
 # -------------------------------------------------------------------------------- factories
@@ -53,35 +54,62 @@ def make_learner(cfg: DictConfig, action_spec):
     return {"local_quadratic": LocalQuadraticLearner, "mlp": MLPLearner}[cfg.learner.name](cfg, action_spec)
 
 
-def make_exploration(cfg: DictConfig, learner, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
-    """ε-greedy (TorchRL's ``EGreedyModule``) over the learner's greedy policy."""
+def make_greedy(cfg: DictConfig, learner, theory):
+    """The greedy policy and its action values: the learner's own, or (``planner=lookahead``) a
+    depth-``n`` search through the theory with the learner's Q at the leaves."""
+    if cfg.planner.name != "lookahead":
+        return learner.greedy, learner.action_values
+    lookahead = LookaheadPolicy(
+        theory, learner.action_values, cfg.planner.depth,
+        gamma=cfg.gamma, num_actions=NUM_ACTIONS, terminal_reward=cfg.planner.terminal_reward,
+    )  # fmt: skip
+    return lookahead, lookahead.values
+
+
+def make_dyna(cfg: DictConfig, learner, theory) -> DynaImagination | None:
+    """Dyna's imagined episodes through the theory (``planner=dyna``), else ``None``."""
+    if cfg.planner.name != "dyna":
+        return None
+    c = cfg.planner
+    return DynaImagination(
+        theory, learner.action_values, rollouts=c.rollouts, horizon=c.horizon, num_actions=NUM_ACTIONS,
+        terminal_reward=c.terminal_reward,
+    )  # fmt: skip
+
+
+def make_exploration(cfg: DictConfig, greedy, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
+    """ε-greedy (TorchRL's ``EGreedyModule``) over the greedy policy."""
     c = cfg.exploration
     egreedy = EGreedyModule(
         action_spec, eps_init=c.eps_init, eps_end=c.eps_end, annealing_num_steps=c.annealing_episodes
     )
-    return TensorDictSequential(learner.greedy, egreedy), egreedy
+    return TensorDictSequential(greedy, egreedy), egreedy
 
 
-def collect_episode(env, policy, step_limit: int, episode: int) -> TensorDictBase:
+def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBase:
     """One whole episode, exactly its own steps: TorchRL's ``env.rollout`` from a reset under
     ε-greedy exploration, stopped at the first ``done`` (goal, contact or the step limit).
 
     Nothing is stepped past the episode's end, so an episode depends only on the RNG states and
-    the learner at its start: that is what makes a resumed run exact. The steps carry the
-    episode number as their trajectory id, where a collector would write it (``SliceSampler``
+    the learner at its start: that is what makes a resumed run exact. The steps carry
+    ``traj_id`` as their trajectory id, where a collector would write it (``SliceSampler``
     reads it).
     """
     with set_exploration_type(ExplorationType.RANDOM):
         batch = env.rollout(step_limit, policy, break_when_any_done=True)
-    batch["collector", "traj_ids"] = torch.full(batch.shape, episode, dtype=torch.long)
+    batch["collector", "traj_ids"] = torch.full(batch.shape, traj_id, dtype=torch.long)
     return batch
 
 
-def train_episode(env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None):
-    """One episode of training: collect it, store it (explained as it is written), replay, and
-    anneal ε. Returns ``(data, first, steps)``: all stored transitions after the replay (with
-    their latest targets), the index of this episode's first one, and its length. ``seconds``,
-    a ``Counter``, accumulates the time of each phase (collect, explain, replay) when given."""
+def train_episode(
+    env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None, dyna=None
+):
+    """One episode of training: collect it, store it (explained as it is written), with ``dyna``
+    imagine episodes from the stored real states and store them too, replay, and anneal ε.
+    Returns ``(data, first, steps)``: all stored transitions after the replay (with their latest
+    targets), the index of this episode's first one, and its length. ``seconds``, a ``Counter``,
+    accumulates the time of each phase (collect, explain, imagine, replay) when given. Real
+    episode ``e`` is trajectory ``e (1 + R)`` and its ``R`` imagined ones follow it."""
     clock = time.perf_counter()
 
     def lap(name):
@@ -91,11 +119,14 @@ def train_episode(env, policy, rb, learner, egreedy, episode: int, step_limit: i
             seconds[name] += now - clock
             clock = now
 
-    batch = collect_episode(env, policy, step_limit, episode)
+    batch = collect_episode(env, policy, step_limit, episode * (1 + (dyna.rollouts if dyna else 0)))
     lap("collect")
     first = len(rb)
-    rb.extend(batch)  # explained (E1-E3) as it is written
+    rb.extend(batch if dyna is None else DynaImagination.mark_real(batch))  # explained (E1-E3) as it is written
     lap("explain")
+    if dyna is not None:
+        dyna.extend(rb, epsilon=float(egreedy.eps))
+        lap("imagine")
     data = learner.replay(rb, sweeps)
     egreedy.step()
     lap("replay")

@@ -20,6 +20,8 @@ def config(*overrides, tmp_path=None):
 def test_the_default_config_passes(tmp_path):
     check_config(config(tmp_path=tmp_path))
     check_config(config("learner=mlp", tmp_path=tmp_path))
+    check_config(config("planner=dyna", tmp_path=tmp_path))
+    check_config(config("planner=lookahead", tmp_path=tmp_path))
 
 
 @pytest.mark.parametrize(
@@ -55,13 +57,16 @@ def test_the_default_config_passes(tmp_path):
         ("theory.lr=-1", "theory.lr must be a finite number > 0"),
         ("theory.priors=[0.1,-1]", "theory.priors must be a non-empty list of non-negative numbers"),
         ("theory.folds=1", "theory.folds must be an integer >= 2"),
+        ("planner=lookahead planner.depth=-1", "planner.depth must be an integer >= 0"),
+        ("planner=dyna planner.rollouts=0", "planner.rollouts must be an integer >= 1"),
+        ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 20 imagined) = 60 x 70 = 4200"),
         ("+task.step_limit=0", "task: step_limit must be a positive integer"),
         ("+task.colour=red", "task: unknown navigation task arguments: ['colour']"),
     ],
 )
 def test_each_bad_setting_is_named_with_its_allowed_range(tmp_path, override, message):
     with pytest.raises(ValueError, match="bad training config") as error:
-        check_config(config(override, tmp_path=tmp_path))
+        check_config(config(*override.split(" "), tmp_path=tmp_path))
     assert message in str(error.value)
 
 

@@ -75,6 +75,9 @@ def test_per_run_scores_and_censoring(synthetic):
     assert weak_uniform.censored80 == 3 and weak_uniform.censored50 == 0
     np.testing.assert_array_equal(weak_uniform.to80, [100, 100, 100])  # censored at the budget
     assert {len(s.area) for s in scored.values()} == {3}
+    curve = R.aggregate(R.group(runs)[("local_quadratic", "none", None)], window=1, reps=50)
+    np.testing.assert_allclose(curve.iqm, ramp(100))  # identical seeds: the IQM is the curve, no spread
+    np.testing.assert_allclose(curve.low, curve.high)
 
 
 def verdicts(claims) -> list[str]:
@@ -213,3 +216,11 @@ def test_runs_with_different_settings_are_never_merged(synthetic, tmp_path):
     with pytest.raises(ValueError, match=r"learner\.inductive_neighbours"):
         R.group(R.load_runs([synthetic, other]))
     R.group(R.load_runs([other]))  # alone they are one condition
+
+
+def test_late_gain_says_whether_a_curve_has_flattened():
+    episodes = np.arange(0, 101, 10)
+    flat = R.Curve(episodes, np.clip(episodes / 40, 0, 1), None, None, 3)
+    rising = R.Curve(episodes, episodes / 100, None, None, 3)
+    assert R.late_gain(flat) == pytest.approx(0.0)
+    assert R.late_gain(rising) == pytest.approx(0.3)  # mean of 0.8-1.0 minus mean of 0.5-0.7 (up to episode 75)

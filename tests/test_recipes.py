@@ -178,3 +178,25 @@ def test_a_theory_trusted_nowhere_learns_exactly_as_the_inductive_learner(local_
     train(none, theory_dir, *args, "weighting=none")
     train(distrust, theory_dir, *args, "explain.max_prediction_error=1e-12")
     assert without_wall_time(metrics(distrust)) == without_wall_time(metrics(none))
+
+
+def test_lookahead_of_depth_zero_is_the_plain_recipe(local_run, tmp_path, theory_dir):
+    run = tmp_path / "depth0"
+    train(run, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", "planner=lookahead",
+          "planner.depth=0")  # fmt: skip
+    assert without_wall_time(metrics(run)) == without_wall_time(metrics(local_run))
+
+
+def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(tmp_path, theory_dir):
+    args = ["weighting=none", "planner=dyna", "planner.rollouts=3", "planner.horizon=4", "evaluation.eval_every=2",
+            "evaluation.test_starts=20", "checkpoint_every=2", "logging.rerun=false"]  # fmt: skip
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    train(whole, theory_dir, "episodes=6", *args)
+    train(resumed, theory_dir, "episodes=4", *args)
+    train(resumed, theory_dir, "episodes=6", *args, "resume=true")
+    assert without_wall_time(metrics(resumed)) == without_wall_time(metrics(whole))
+    replay = torch.load(whole / "checkpoint.pt", weights_only=False)["replay"]
+    imagined, ids = replay["dyna", "imagined"], replay["collector", "traj_ids"]
+    assert imagined.any() and (~imagined).any()
+    assert (ids[~imagined] % 4 == 0).all() and set(ids[~imagined].unique().tolist()) == {4, 8, 12, 16, 20, 24}
+    assert (ids[imagined] % 4 != 0).all() and (ids.diff() >= 0).all()  # 3 imagined after each real episode

@@ -12,6 +12,7 @@ defaults:
   - replay: default
   - evaluation: default
   - logging: default
+  - planner: none           # none | dyna | lookahead: model-based baselines on the same theory
   - _self_
 seed: 0
 episodes: 60                # training episodes

@@ -36,7 +36,7 @@ def setup(cfg):
     torch.manual_seed(cfg.seed)
     rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
     learner = T.make_learner(cfg, env.action_spec)
-    policy, egreedy = T.make_exploration(cfg, learner, env.action_spec)
+    policy, egreedy = T.make_exploration(cfg, learner.greedy, env.action_spec)
     return task, env, rb, learner, policy, egreedy, navigation.task_config(**task)["step_limit"]
 
 
