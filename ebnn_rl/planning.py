@@ -145,12 +145,8 @@ class DynaImagination:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         predicted_terminal(torch.zeros(1), terminal_reward)  # checks it
         self.model, self.action_values = model, action_values
-        self.rollouts, self.horizon, self.num_actions, self.terminal_reward = (
-            rollouts,
-            horizon,
-            num_actions,
-            terminal_reward,
-        )
+        self.rollouts, self.horizon = rollouts, horizon
+        self.num_actions, self.terminal_reward = num_actions, terminal_reward
 
     @torch.no_grad()
     def __call__(self, starts: torch.Tensor, epsilon: float, first_traj_id: int) -> TensorDict:

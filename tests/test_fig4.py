@@ -137,6 +137,11 @@ def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
     rows = [x for x in lines if x.startswith("| 9 ") or x.startswith("| 40 ")]
     assert len(rows) == 2 and rows[1].endswith("| yes |") and not rows[0].endswith("| yes |")
     assert "| 3 |" in rows[0]  # three seeds behind each setting
+    assert R.kept_setting(R.load_runs([tmp_path])) == {"learner.inductive_neighbours": 40}
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "tuned.py"), str(tmp_path)], capture_output=True, text=True, cwd=ROOT
+    )
+    assert out.stdout.strip() == "learner.inductive_neighbours=40"  # the override the study's next step gets
 
 
 def test_window_average():
@@ -182,6 +187,7 @@ def test_quick_sweep_end_to_end(tmp_path):
         assert (results / name).stat().st_size > 0
     summary = (results / "summary.md").read_text()
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
+    assert "## Where the runs' time went" in summary  # every run's timing.json, summed
     again = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
          f"fig3c={fig3c}", "reps=100", "tuning_dirs=[]", f"hydra.run.dir={tmp_path / 'fig4_out2'}"],
