@@ -264,7 +264,7 @@ class Estimate:
     high: float
 
     def __str__(self) -> str:
-        return f"{self.point:.3f} [{self.low:.3f}, {self.high:.3f}]"
+        return self.fmt()
 
     def fmt(self, digits: int = 3) -> str:
         return f"{self.point:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
@@ -326,8 +326,8 @@ def check_claims(
     lob = {s: scored[(learner, "lob", s)] for s in sizes}
     uniform = {s: scored[(learner, "uniform", s)] for s in sizes if (learner, "uniform", s) in scored}
 
-    def area_gap(x: Scores) -> Estimate:
-        return estimate(lambda a, b: iqm(a) - iqm(b), x.area, inductive.area, reps=reps)
+    def area_gap(x: Scores, y: Scores = inductive) -> Estimate:
+        return estimate(lambda a, b: iqm(a) - iqm(b), x.area, y.area, reps=reps)
 
     text, verdicts = [], []
     # (1) EBNN beats inductive learning
@@ -367,7 +367,7 @@ def check_claims(
     # (4) without LOB*, weak theories mislead
     if weakest in uniform:
         gap4 = area_gap(uniform[weakest])
-        lob_vs_uniform = estimate(lambda a, b: iqm(a) - iqm(b), lob[weakest].area, uniform[weakest].area, reps=reps)
+        lob_vs_uniform = area_gap(lob[weakest], uniform[weakest])
         v4 = _decide(gap4.high < 0, gap4.low > 0)
         text.append(
             f"(4) Without LOB*, weak theories do worse than inductive learning: {v4}. Area with uniform weights "

@@ -62,27 +62,16 @@ def test_the_default_config_passes(tmp_path):
         ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 20 imagined) = 60 x 70 = 4200"),
         ("+task.step_limit=0", "task: step_limit must be a positive integer"),
         ("+task.colour=red", "task: unknown navigation task arguments: ['colour']"),
+        ("learner=mlp learner.lr=0", "learner.lr must be a finite number > 0"),
+        ("learner=mlp learner.tau=0", "learner.tau must be a finite number in (0, 1]"),
+        ("learner=mlp learner.act_with=best", "learner.act_with must be one of ('online', 'target')"),
+        ("learner=mlp learner.slope_coef=-1", "learner.slope_coef must be a finite number >= 0"),
+        ("learner=mlp learner.updates_per_sweep=0", "learner.updates_per_sweep must be an integer >= 1"),
     ],
 )
 def test_each_bad_setting_is_named_with_its_allowed_range(tmp_path, override, message):
     with pytest.raises(ValueError, match="bad training config") as error:
         check_config(config(*override.split(" "), tmp_path=tmp_path))
-    assert message in str(error.value)
-
-
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("learner.lr=0", "learner.lr must be a finite number > 0"),
-        ("learner.tau=0", "learner.tau must be a finite number in (0, 1]"),
-        ("learner.act_with=best", "learner.act_with must be one of ('online', 'target')"),
-        ("learner.slope_coef=-1", "learner.slope_coef must be a finite number >= 0"),
-        ("learner.updates_per_sweep=0", "learner.updates_per_sweep must be an integer >= 1"),
-    ],
-)
-def test_the_neural_learner_settings_are_checked(tmp_path, override, message):
-    with pytest.raises(ValueError, match="bad training config") as error:
-        check_config(config("learner=mlp", override, tmp_path=tmp_path))
     assert message in str(error.value)
 
 

@@ -45,7 +45,11 @@ class ToyEnv(EnvBase):
         nxt, reward = dynamics(tensordict["observation"].unsqueeze(0), tensordict["action"].argmax(-1).unsqueeze(0))
         ends = reward.abs() >= 0.5
         return TensorDict(
-            observation=nxt[0], reward=reward[0], done=ends[0], terminated=ends[0].clone(), truncated=~ends[0] & False
+            observation=nxt[0],
+            reward=reward[0],
+            done=ends[0],
+            terminated=ends[0].clone(),
+            truncated=torch.zeros_like(ends[0]),
         )
 
     def _set_seed(self, seed):
