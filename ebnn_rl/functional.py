@@ -193,9 +193,11 @@ def td_lambda_value_estimate(
     _check_finite(next_state_value=next_state_value, reward=reward)
     if next_state_value.shape[time_dim] == 0:  # no steps: no targets (TorchRL's return needs one)
         return torch.empty_like(next_state_value)
-    return td_lambda_return_estimate(
-        gamma, lmbda, next_state_value, reward, done.bool(), terminated.bool(), time_dim=time_dim
-    )
+    layout = _EpisodeLayout(done.movedim(time_dim, 0)[..., 0])
+    value, rew, cut, term = (layout.pad(t.movedim(time_dim, 0)) for t in (next_state_value, reward, done, terminated))
+    cut = cut.bool() | layout.last_step  # each episode ends in a cut (the data's end too)
+    padded = td_lambda_return_estimate(gamma, lmbda, value, rew, cut, term.bool(), time_dim=0)
+    return layout.unpad(padded).movedim(0, time_dim)
 
 
 def td_lambda_slope_estimate(
@@ -237,20 +239,57 @@ def td_lambda_slope_estimate(
         if tuple(t.shape) != (*lead, 1):
             raise ValueError(f"{name} must have shape {(*lead, 1)}, got {tuple(t.shape)}")
     _check_finite(next_state_value_grad=next_state_value_grad, reward_grad=reward_grad, model_jacobian=model_jacobian)
-    # time to the front: [T, *B, d] and [T, *B, d, d]
+    # time to the front, then episode by episode: [L, E, d] and [L, E, d, d], L the longest episode
     jac_time_dim = time_dim - 1 if time_dim < 0 else time_dim
-    g = next_state_value_grad.movedim(time_dim, 0)
-    rho = reward_grad.movedim(time_dim, 0)
-    jac = model_jacobian.movedim(jac_time_dim, 0)
-    cut = done.movedim(time_dim, 0).bool()
-    live = (~terminated.movedim(time_dim, 0).bool()).to(g.dtype)
+    if reward_grad.shape[time_dim] == 0:  # no steps: no targets
+        return torch.empty_like(reward_grad)
+    layout = _EpisodeLayout(done.movedim(time_dim, 0)[..., 0])
+    g = layout.pad(next_state_value_grad.movedim(time_dim, 0))
+    rho = layout.pad(reward_grad.movedim(time_dim, 0))
+    jac = layout.pad(model_jacobian.movedim(jac_time_dim, 0))
+    cut = layout.pad(done.movedim(time_dim, 0)).bool()
+    live = (~layout.pad(terminated.movedim(time_dim, 0)).bool()).to(g.dtype)
     out = torch.empty_like(rho)
-    if rho.shape[0] == 0:  # no steps: no targets
-        return out.movedim(0, time_dim)
-    carry = g[-1]
+    carry = torch.zeros_like(g[0])
+    last = layout.last_step  # [L, E, 1]: each episode's own last step is a cut (the data's end too)
     for t in reversed(range(rho.shape[0])):
         bootstrap = g[t] * live[t]  # g_{t+1}, zero after a true ending
-        carry = torch.where(cut[t], bootstrap, carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
+        carry = torch.where(cut[t] | last[t], bootstrap, carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
         row = gamma * ((1 - lmbda) * bootstrap + lmbda * carry)
         carry = out[t] = rho[t] + torch.einsum("...i,...ij->...j", row, jac[t])
-    return out.movedim(0, time_dim)
+    return layout.unpad(out).movedim(0, time_dim)
+
+
+class _EpisodeLayout:
+    """Lays time-first data ``[T, *B, *F]`` out episode by episode, ``[L, E, *F]`` (``L`` the
+    longest episode, shorter ones padded at the end), so that a reverse recursion over time
+    loops ``L`` times instead of ``T``: replay's stored episodes are one long ``[T]`` sequence.
+    An episode ends after every ``cut [T, *B]`` and at the end of each batch row. The padding
+    repeats an episode's last step, so it stays finite, and is dropped by :meth:`unpad`."""
+
+    def __init__(self, cut: torch.Tensor):
+        self.shape = cut.shape  # [T, *B]
+        flat = cut.movedim(0, -1).reshape(-1, cut.shape[0]).clone()  # [rows, T], rows = prod(B)
+        flat[:, -1] = True
+        ends = torch.nonzero(flat.reshape(-1)).squeeze(-1)
+        starts = torch.cat([ends.new_zeros(1), ends[:-1] + 1])
+        self.lengths = ends - starts + 1
+        self.num_episodes = len(ends)
+        steps = torch.arange(int(self.lengths.max()), device=cut.device)[:, None]  # [L, 1]
+        self.mask = steps < self.lengths  # [L, E]
+        self.index = torch.minimum(starts + steps, ends)  # [L, E] into the row-major [rows * T]
+        self.last_step = (steps == self.lengths - 1)[..., None]  # [L, E, 1]
+
+    def pad(self, x: torch.Tensor) -> torch.Tensor:
+        """``[T, *B, *F]`` -> ``[L, E, *F]``."""
+        lead = len(self.shape)
+        rows = x.movedim(0, lead - 1).reshape(-1, *x.shape[lead:])  # [*B, T, *F] flattened: row-major
+        return rows[self.index]
+
+    def unpad(self, x: torch.Tensor) -> torch.Tensor:
+        """``[L, E, *F]`` -> ``[T, *B, *F]``."""
+        feat = x.shape[2:]
+        rows = x.new_empty(math.prod(self.shape), *feat)
+        rows[self.index[self.mask]] = x[self.mask]
+        B = self.shape[1:]
+        return rows.reshape(*B, self.shape[0], *feat).movedim(len(B), 0)

@@ -65,10 +65,11 @@ class LocalQuadraticLearner:
         rows = torch.arange(len(index))
         return value[rows, index], grad[rows, index]
 
-    def replay(self, rb: TensorDictReplayBuffer, sweeps: int) -> TensorDictBase:
+    def replay(self, rb: TensorDictReplayBuffer, sweeps: int, targets: bool = True) -> TensorDictBase:
         """``sweeps`` times: every stored transition's targets under the current Q, then the
         memory re-targeted. The memory holds the stored transitions in order, so only the new
-        ones are added (their neighbour index is rebuilt once) and the rest re-targeted."""
+        ones are added (their neighbour index is rebuilt once) and the rest re-targeted. The
+        returned transitions carry their targets whatever ``targets`` says (they come free)."""
         data = stored(rb)
         for _ in range(sweeps):
             self.estimator(data)  # targets under the current Q
@@ -143,7 +144,10 @@ class MLPLearner:
         (grad,) = torch.autograd.grad(value.sum(), obs)
         return value.detach(), grad
 
-    def replay(self, rb: TensorDictReplayBuffer, sweeps: int) -> TensorDictBase:
+    def replay(self, rb: TensorDictReplayBuffer, sweeps: int, targets: bool = True) -> TensorDictBase:
+        """``sweeps x updates_per_sweep`` gradient steps on sampled slices; returns every stored
+        transition, with its targets under the target network if ``targets`` (a pass over the
+        whole buffer: only recordings need it)."""
         for _ in range(sweeps * self.updates):
             out = self.loss(rb.sample())
             self.optim.zero_grad(set_to_none=True)
@@ -151,7 +155,8 @@ class MLPLearner:
             self.optim.step()
             self.updater.step()
         data = stored(rb)
-        self.loss.value_estimator(data, target_params=self.loss.target_value_network_params)
+        if targets:
+            self.loss.value_estimator(data, target_params=self.loss.target_value_network_params)
         return data
 
     def state_dict(self) -> dict:

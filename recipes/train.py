@@ -77,10 +77,11 @@ def main(cfg: DictConfig) -> None:
     if state["episode"] == 0:
         evaluate(0)
     for episode in range(state["episode"] + 1, cfg.episodes + 1):
+        record = logger is not None and episode % cfg.logging.explanation_every == 0
         data, first, steps = T.train_episode(
-            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna
+            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna, targets=record
         )
-        if logger is not None and episode % cfg.logging.explanation_every == 0:
+        if record:
             record_episode(logger, learner, data[first : first + steps], episode, state["env_steps"], arena)
         state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
         if episode % cfg.evaluation.eval_every == 0 or episode == cfg.episodes:

@@ -39,7 +39,11 @@ def make_replay_buffer(cfg: DictConfig, explain: Compose) -> TensorDictReplayBuf
     """Every episode, explained once when written; ``[slices, T]`` sampling for the neural Q."""
     slice_len = cfg.learner.get("slice_len", 8)
     sampler = SliceSampler(
-        slice_len=slice_len, traj_key=("collector", "traj_ids"), strict_length=False, output_layout="batch_time"
+        slice_len=slice_len,
+        traj_key=("collector", "traj_ids"),
+        strict_length=False,
+        output_layout="batch_time",
+        cache_values=True,  # trajectory boundaries found once per write (the storage revision), not per sample
     )
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.replay.capacity),
@@ -102,14 +106,16 @@ def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBas
 
 
 def train_episode(
-    env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None, dyna=None
-):
+    env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None, dyna=None,
+    targets=True,
+):  # fmt: skip
     """One episode of training: collect it, store it (explained as it is written), with ``dyna``
     imagine episodes from the stored real states and store them too, replay, and anneal ε.
     Returns ``(data, first, steps)``: all stored transitions after the replay (with their latest
-    targets), the index of this episode's first one, and its length. ``seconds``, a ``Counter``,
-    accumulates the time of each phase (collect, explain, imagine, replay) when given. Real
-    episode ``e`` is trajectory ``e (1 + R)`` and its ``R`` imagined ones follow it."""
+    targets, unless ``targets=False`` and the learner would pay for them), the index of this
+    episode's first one, and its length. ``seconds``, a ``Counter``, accumulates the time of
+    each phase (collect, explain, imagine, replay) when given. Real episode ``e`` is trajectory
+    ``e (1 + R)`` and its ``R`` imagined ones follow it."""
     clock = time.perf_counter()
 
     def lap(name):
@@ -127,7 +133,7 @@ def train_episode(
     if dyna is not None:
         dyna.extend(rb, epsilon=float(egreedy.eps))
         lap("imagine")
-    data = learner.replay(rb, sweeps)
+    data = learner.replay(rb, sweeps, targets=targets)
     egreedy.step()
     lap("replay")
     return data, first, batch.numel()

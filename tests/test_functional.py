@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 from ebnn_rl import functional as F
 from ebnn_rl.models import ActionModels
@@ -210,6 +211,37 @@ def test_batched_and_time_dim():
     # time first: [T, B, ...] with time_dim=0
     time_first = {k: v.transpose(0, 1) for k, v in batch.items()}
     torch.testing.assert_close(slope(time_first, time_dim=0).transpose(0, 1), expected)
+
+
+def _slope_step_by_step(gamma, lmbda, g, rho, jac, done, terminated):
+    """E5 by a loop over every step of time-first ``[T, *B, ...]`` data (the reference)."""
+    out, carry = torch.empty_like(rho), g[-1]
+    for t in reversed(range(len(rho))):
+        bootstrap = g[t] * (~terminated[t]).float()
+        carry = torch.where(done[t], bootstrap, carry)
+        carry = out[t] = rho[t] + torch.einsum(
+            "...i,...ij->...j", gamma * ((1 - lmbda) * bootstrap + lmbda * carry), jac[t]
+        )
+    return out
+
+
+@pytest.mark.parametrize("shape", [(300,), (6, 40)])
+def test_episode_by_episode_layout_equals_the_step_by_step_recursion(shape):
+    """Replay's data: many episodes of mixed lengths back to back in one ``[T]`` sequence, or
+    ``[B, T]`` rows that end mid-episode; the recursions loop over the longest episode only and
+    give exactly what a loop over every step gives (TorchRL's own loop for the values)."""
+    gen = torch.Generator().manual_seed(0)
+    d = 4
+    done = torch.rand(*shape, 1, generator=gen) < 0.1
+    terminated = done & (torch.rand(*shape, 1, generator=gen) < 0.5)
+    g, rho = torch.randn(*shape, d, generator=gen), torch.randn(*shape, d, generator=gen)
+    jac = torch.randn(*shape, d, d, generator=gen) * 0.5
+    V, R = torch.randn(*shape, 1, generator=gen), torch.randn(*shape, 1, generator=gen)
+    time_first = [x.movedim(len(shape) - 1, 0) for x in (g, rho, jac, done, terminated)]
+    expected = _slope_step_by_step(0.8, 0.7, *time_first).movedim(0, len(shape) - 1)
+    assert torch.equal(F.td_lambda_slope_estimate(0.8, 0.7, g, rho, jac, done, terminated), expected)
+    value = td_lambda_return_estimate(0.8, 0.7, V, R, done, terminated)
+    assert torch.equal(F.td_lambda_value_estimate(0.8, 0.7, V, R, done, terminated), value)
 
 
 # ------------------------------------------------------------------------------ E2 and E3

@@ -1,0 +1,98 @@
+"""TD(λ) value and slope targets (E4, E5) over replay's stored episodes, laid out episode by
+episode, against the loop over every stored step and TorchRL's vectorised return, in one run.
+
+    python tests/benchmarks/bench_targets.py [--episodes 30,120,500] [--threads 1]
+
+Replay hands the estimator every stored transition as one ``[T]`` sequence (episodes back to
+back, 8-50 steps each). ``ebnn_rl.functional`` lays it out as ``[L, E]`` (``L`` the longest
+episode) and runs TorchRL's ``td_lambda_return_estimate`` and the slope recursion over ``L``
+steps; before, both looped over all ``T``. TorchRL's ``vec_td_lambda_return_estimate`` (values
+only, a truncated geometric convolution) is the library's vectorised alternative; its values
+agree to float rounding, ours are bitwise those of the step-by-step loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from _timing import timed
+from torchrl.objectives.value.functional import td_lambda_return_estimate, vec_td_lambda_return_estimate
+
+from ebnn_rl import functional as F
+
+GAMMA, LMBDA, D = 0.8, 0.7, 4
+
+
+def stored_episodes(n: int, gen: torch.Generator) -> dict:
+    lengths = torch.randint(8, 51, (n,), generator=gen)
+    T = int(lengths.sum())
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[lengths.cumsum(0) - 1] = True
+    return {
+        "V": torch.randn(T, 1, generator=gen),
+        "R": torch.randn(T, 1, generator=gen),
+        "g": torch.randn(T, D, generator=gen),
+        "rho": torch.randn(T, D, generator=gen),
+        "jac": torch.randn(T, D, D, generator=gen) * 0.5,
+        "done": done,
+        "terminated": done & (torch.rand(T, 1, generator=gen) < 0.5),
+    }
+
+
+def step_by_step_slope(g, rho, jac, done, terminated):
+    """E5 looping over every stored step (the code before the episode layout)."""
+    out, carry = torch.empty_like(rho), g[-1]
+    for t in reversed(range(len(rho))):
+        bootstrap = g[t] * (~terminated[t]).to(g.dtype)
+        carry = torch.where(done[t], bootstrap, carry)
+        row = GAMMA * ((1 - LMBDA) * bootstrap + LMBDA * carry)
+        carry = out[t] = rho[t] + torch.einsum("...i,...ij->...j", row, jac[t])
+    return out
+
+
+def episode_layout(ep):
+    args = (ep["done"], ep["terminated"])
+    value = F.td_lambda_value_estimate(GAMMA, LMBDA, ep["V"], ep["R"], *args)
+    return value, F.td_lambda_slope_estimate(GAMMA, LMBDA, ep["g"], ep["rho"], ep["jac"], *args)
+
+
+def every_step(ep):
+    args = (ep["done"], ep["terminated"])
+    value = td_lambda_return_estimate(GAMMA, LMBDA, ep["V"], ep["R"], *args)
+    return value, step_by_step_slope(ep["g"], ep["rho"], ep["jac"], *args)
+
+
+def torchrl_vectorised(ep):
+    return vec_td_lambda_return_estimate(GAMMA, LMBDA, ep["V"], ep["R"], ep["done"], ep["terminated"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", default="30,120,500")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    gen = torch.Generator().manual_seed(0)
+    print("TD(lambda) value + slope targets of every stored transition, ms per replay sweep")
+    head = ("transitions", "episode layout", "every step", "speed-up", "TorchRL vec (values)")
+    print(f"{'stored episodes':>16s}" + "".join(f"{h:>22s}" for h in head))
+    for n in (int(x) for x in args.episodes.split(",")):
+        ep = stored_episodes(n, gen)
+        ours = timed(lambda ep=ep: episode_layout(ep), args.repeats)
+        loop = timed(lambda ep=ep: every_step(ep), 1 if n > 200 else args.repeats)
+        vec = timed(lambda ep=ep: torchrl_vectorised(ep), args.repeats)
+        same = all(torch.equal(a, b) for a, b in zip(episode_layout(ep), every_step(ep)))
+        cells = (
+            f"{len(ep['V']):,d}",
+            f"{1e3 * ours:.2f}",
+            f"{1e3 * loop:.2f}",
+            f"{loop / ours:.1f}x",
+            f"{1e3 * vec:.2f}",
+        )
+        print(f"{n:16,d}" + "".join(f"{c:>22s}" for c in cells) + ("" if same else "   (NOT bitwise equal!)"))
+
+
+if __name__ == "__main__":
+    main()
