@@ -125,7 +125,7 @@ class LocalQuadraticQ(nn.Module):
         self.states, self.slopes = torch.zeros(0, d, device=device), torch.zeros(0, d, device=device)
         self.actions = torch.zeros(0, dtype=torch.long, device=device)
         self.values, self.weights = torch.zeros(0, device=device), torch.zeros(0, device=device)
-        self._trees = None
+        self._trees = self._table = None
 
     def __len__(self) -> int:
         return len(self.states)
@@ -149,7 +149,7 @@ class LocalQuadraticQ(nn.Module):
         self.values = torch.cat([self.values, values])
         self.slopes = torch.cat([self.slopes, slopes])
         self.weights = torch.cat([self.weights, weights])
-        self._trees = None
+        self._trees = self._table = None
 
     def set_targets(self, value_target, slope_target, slope_weight) -> None:
         """Overwrites the targets of all stored instances at once, in the order they were added
@@ -158,6 +158,7 @@ class LocalQuadraticQ(nn.Module):
         self.values, self.slopes, self.weights = self._check_targets(
             value_target, slope_target, slope_weight, torch.Size([len(self)])
         )
+        self._table = None
 
     def _check_targets(self, value_target, slope_target, slope_weight, lead):
         want = {"value_target": (*lead, 1), "slope_target": (*lead, self.obs_dim), "slope_weight": (*lead, 1)}
@@ -180,7 +181,7 @@ class LocalQuadraticQ(nn.Module):
         for name in _FIELDS:
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name], device=self.feature_scale.device))
-        self._trees = None
+        self._trees = self._table = None
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ---------------------------------------------------------------------------- evaluation
@@ -231,6 +232,17 @@ class LocalQuadraticQ(nn.Module):
         dims = list(self.angle_dims)
         box[dims] = 2 * math.pi / self.feature_scale.cpu().double().numpy()[dims]
         return box
+
+    def _packed(self) -> torch.Tensor:
+        """The memory as one table ``[n, 2d + 2]`` (state, value, slope, weight), so that a fit
+        gathers its neighbours once; rebuilt when the memory or its targets are replaced (also by
+        assignment or ``.to()``: the cache is keyed by the tensors it was built from)."""
+        fields = (self.states, self.values, self.slopes, self.weights)
+        key = tuple((t.data_ptr(), t.shape, t.device) for t in fields)
+        if self._table is None or self._table[0] != key:
+            packed = torch.cat([self.states, self.values[:, None], self.slopes, self.weights[:, None]], dim=-1)
+            self._table = (key, packed)
+        return self._table[1]
 
     def _index(self) -> list:
         """Per action: the instances' positions in memory and a KD-tree of their coordinates
@@ -298,12 +310,13 @@ class LocalQuadraticQ(nn.Module):
         """
         d, near = self.obs_dim, self.neighbours
         valid = neighbours >= 0  # [N, A, k]
-        safe = neighbours.clamp_min(0)
-        delta = self.states[safe] - query[:, None, None, :]
+        instances = self._packed()[neighbours.clamp_min(0)]  # one gather: [N, A, k, 2d + 2]
+        states, y, slopes, weights = instances.split([d, 1, d, 1], dim=-1)
+        delta = states - query[:, None, None, :]
         delta = (torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale).double()  # [N,A,k,d]
-        y = self.values[safe].double()  # [N, A, k]
-        g = (self.slopes[safe[..., :near]] * self.feature_scale).double()  # slopes in scaled coordinates
-        w = (self.weights[safe].clamp(0, 1) * valid).double()
+        y = y.squeeze(-1).double()  # [N, A, k]
+        g = (slopes[..., :near, :] * self.feature_scale).double()  # slopes in scaled coordinates
+        w = (weights.squeeze(-1).clamp(0, 1) * valid).double()
         valid = valid.double()
         kernel = (delta.square().sum(-1) + self.epsilon).reciprocal() * valid  # κ_i: the nearest count most
         kernel = kernel / kernel.sum(-1, keepdim=True).clamp_min(1e-30)

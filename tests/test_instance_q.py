@@ -134,6 +134,9 @@ def test_set_targets_and_state_dict_round_trip():
     other.load_state_dict(q.state_dict())
     torch.testing.assert_close(other.evaluate(queries)[0], flipped[0])
     assert other.counts().tolist() == [6] * 5
+    # the gathered table follows the memory when its buffers are assigned, not only set_targets
+    q.values, q.slopes = f(points), grad(points)
+    torch.testing.assert_close(q.evaluate(queries)[0], before[0])
 
 
 def test_as_value_network_of_the_estimator_uses_its_own_gradients():
