@@ -275,16 +275,44 @@ class ActionModels(nn.Module):
 
     def set_normalisation(self, observation, action, next_observation, reward) -> None:
         """Per-action mean and std of encoded inputs and of targets ``(Δs, r)``."""
+        for buffer, value in zip(
+            (self.in_mean, self.in_std, self.out_mean, self.out_std),
+            self._statistics(observation, action, next_observation, reward),
+        ):
+            buffer.copy_(value)
+
+    def _statistics(self, observation, action, next_observation, reward):
         index = action_index(action, self.num_actions, observation.shape[:-1])
         x = self.encode(observation)
         y = torch.cat([self.increments(observation, next_observation), reward], dim=-1)
+        stats = [b.clone() for b in (self.in_mean, self.in_std, self.out_mean, self.out_std)]
         for a in range(self.num_actions):
             sel = index == a
             if sel.sum() == 0:
                 raise ValueError(f"no transitions for action {a}: every action needs training data")
-            for data, mean, std in ((x[sel], self.in_mean, self.in_std), (y[sel], self.out_mean, self.out_std)):
+            for data, mean, std in ((x[sel], stats[0], stats[1]), (y[sel], stats[2], stats[3])):
                 mean[a] = data.mean(0)
                 std[a] = data.std(0, correction=0).clamp_min(_STD_FLOOR) if len(data) > 1 else 1.0
+        return stats
+
+    @torch.no_grad()
+    def renormalise(self, observation, action, next_observation, reward) -> None:
+        """Sets the normalisation from new data *without changing the function*: the first and
+        last layers absorb the change (``W₀' = W₀ σ'_in / σ_in``, ``b₀' = b₀ + (μ'_in − μ_in) W₀ / σ_in``;
+        ``W' = W σ_out / σ'_out``, ``b' = (b σ_out + μ_out − μ'_out) / σ'_out``), so predictions
+        and Jacobians stay as they were while the scales fit the data a refit trains on (a
+        theory whose few training rewards were all 0 would otherwise see a reward of 1 as a
+        hundred standard deviations)."""
+        in_mean, in_std, out_mean, out_std = self._statistics(observation, action, next_observation, reward)
+        w0 = self.weights[0] / self.in_std.unsqueeze(-1)  # the effective first layer, on raw encodings
+        self.biases[0].add_(torch.einsum("ai,aio->ao", in_mean - self.in_mean, w0))
+        self.weights[0].copy_(w0 * in_std.unsqueeze(-1))
+        self.biases[-1].copy_((self.biases[-1] * self.out_std + self.out_mean - out_mean) / out_std)
+        self.weights[-1].mul_((self.out_std / out_std).unsqueeze(1))
+        for buffer, value in zip(
+            (self.in_mean, self.in_std, self.out_mean, self.out_std), (in_mean, in_std, out_mean, out_std)
+        ):
+            buffer.copy_(value)
 
     def loss(self, observation, action, next_observation, reward) -> torch.Tensor:
         """Mean squared error of the normalised outputs (state increments and reward)."""
@@ -304,6 +332,7 @@ class ActionModels(nn.Module):
         prior: float | Sequence[float] = 3.0,
         seed: int = 0,
         progress: bool = False,
+        warm_start: bool = False,
     ) -> ActionModels:
         """Supervised regression on ``transitions`` (keys ``observation``, ``action``,
         ``("next", "observation")``, ``("next", "reward")``), Adam with a cosine schedule for a
@@ -311,7 +340,10 @@ class ActionModels(nn.Module):
         (all of them when an action has fewer). The loss is the normalised squared error plus
         ``prior_a / n_a · ‖W_a‖²`` (a Gaussian prior on action ``a``'s weights, ``n_a`` its
         examples); ``prior`` is one value for every action or one per action. Seeded: same data
-        and seed, same weights.
+        and seed, same weights. ``warm_start`` continues from the current function (a refit on
+        more data, :class:`~ebnn_rl.refinement.TheoryRefinement`): the normalisation is reset from
+        ``transitions`` by :meth:`renormalise`, which keeps every prediction; otherwise the
+        weights are drawn afresh and the normalisation set from ``transitions``.
         """
         if steps <= 0 or batch_size <= 0 or lr <= 0:
             raise ValueError(f"steps, batch_size and lr must be positive, got {steps}, {batch_size}, {lr}")
@@ -319,9 +351,12 @@ class ActionModels(nn.Module):
         if prior.shape not in ((), (self.num_actions,)) or not (prior >= 0).all():
             raise ValueError(f"prior must be non-negative (one value, or one per action), got {prior.tolist()}")
         obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
-        self.set_normalisation(obs, act, nxt, rew)
         generator = torch.Generator().manual_seed(seed)
-        self.reset_parameters(generator)
+        if warm_start:
+            self.renormalise(obs, act, nxt, rew)
+        else:
+            self.set_normalisation(obs, act, nxt, rew)
+            self.reset_parameters(generator)
         index = action_index(act, self.num_actions, obs.shape[:-1])
         groups = [torch.nonzero(index == a).squeeze(-1) for a in range(self.num_actions)]
         # A Gaussian prior on the weights (MAP): the penalty per example shrinks as 1/n, so a

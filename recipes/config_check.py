@@ -98,6 +98,7 @@ def check_config(cfg: DictConfig) -> None:
     c.number("explain.reward_scale", 0, open_low=True)
     c.positive_vector("explain.state_scale", OBS_DIM)
     _check_theory(c)
+    _check_refinement(c)
     imagined = _check_planner(c)
     task = OmegaConf.to_container(cfg.task)
     try:
@@ -106,6 +107,18 @@ def check_config(cfg: DictConfig) -> None:
     except (TypeError, ValueError) as error:
         c.problems.append(f"task: {error}")
         step_limit = None
+    trained_on = c.get("theory.task")
+    if trained_on is not None:
+        trained_on = OmegaConf.to_container(trained_on) if OmegaConf.is_config(trained_on) else trained_on
+        if not isinstance(trained_on, dict):
+            c.fail("theory.task", "null or a mapping of task arguments", trained_on)
+            trained_on = task
+        try:
+            navigation.reach(**trained_on)
+        except (TypeError, ValueError) as error:
+            c.problems.append(f"theory.task (the task the theory was trained on): {error}")
+    else:
+        trained_on = task
     if None not in (capacity, episodes, step_limit, imagined) and capacity < episodes * (step_limit + imagined):
         per_episode = f"(task.step_limit + {imagined} imagined)" if imagined else "task.step_limit"
         c.problems.append(
@@ -115,7 +128,7 @@ def check_config(cfg: DictConfig) -> None:
         )
     if c.problems:
         raise ValueError("bad training config:\n  " + "\n  ".join(c.problems))
-    path = theory_path(cfg.theory, cfg.theory_size, task)
+    path = theory_path(cfg.theory, cfg.theory_size, trained_on)
     if not path.exists() and not _writable(path.parent):
         raise ValueError(f"domain theory {path} is missing and cannot be made there (not writable)")
 
@@ -150,6 +163,14 @@ def _check_planner(c: _Checker) -> int | None:
         c.number("planner.terminal_reward", 0, open_low=True)
         return None if None in (rollouts, horizon) else rollouts * horizon
     return 0
+
+
+def _check_refinement(c: _Checker) -> None:
+    c.choice("refinement.name", ("none", "online"))
+    if c.get("refinement.name") == "online":
+        c.integer("refinement.steps", 1)
+        c.integer("refinement.batch_size", 1)
+        c.number("refinement.lr", 0, open_low=True)
 
 
 def _check_theory(c: _Checker) -> None:

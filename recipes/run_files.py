@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from ebnn_rl._utils import atomic_write, flatten, matches
 
 METRIC_FIELDS = ("episode", "env_steps", "success_rate", "wall_time_s")
+THEORY_FIELDS = ("theory_state_error", "theory_reward_error")  # with refinement=online: the refined theory's
 CHECKPOINT = "checkpoint.pt"
 PREVIOUS = "checkpoint.prev.pt"
 # Settings a resume may change: they do not change what the run computes. `episodes` may grow
@@ -27,8 +28,9 @@ RESUMABLE_CHANGES = ("run_dir", "resume", "progress", "episodes", "checkpoint_ev
 
 def write_metrics(rows: list[dict], path: Path) -> None:
     """``metrics.csv``, rewritten whole and atomically."""
+    fields = METRIC_FIELDS + tuple(k for k in THEORY_FIELDS if rows and k in rows[0])
     with atomic_write(path, newline="") as f:
-        writer = csv.DictWriter(f, METRIC_FIELDS)
+        writer = csv.DictWriter(f, fields)
         writer.writeheader()
         writer.writerows(rows)
 

@@ -39,7 +39,10 @@ def main(cfg: DictConfig) -> None:
     task, env, theory = T.make_env_and_theory(cfg)
     torch.manual_seed(cfg.seed)  # after the theory, which may or may not have been trained just now
     arena, step_limit = env.arena, navigation.task_config(**task)["step_limit"]
-    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
+    explain = T.make_explain(cfg, theory)
+    rb = T.make_replay_buffer(cfg, explain)
+    refinement = T.make_refinement(cfg, theory, T.theory_task(cfg))
+    held_out = _held_out(cfg, task) if refinement is not None else None
     learner = T.make_learner(cfg, env.action_spec)
     greedy, action_values = T.make_greedy(cfg, learner, theory)
     policy, egreedy = T.make_exploration(cfg, greedy, env.action_spec)
@@ -51,7 +54,7 @@ def main(cfg: DictConfig) -> None:
     state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0, "seconds": {}}
     checkpoint = run_dir / F.CHECKPOINT
     if cfg.resume and checkpoint.exists():
-        state = _resume(checkpoint, cfg, learner, rb, egreedy, env)
+        state = _resume(checkpoint, cfg, learner, rb, egreedy, env, refinement)
         print(f"resuming from episode {state['episode']} ({checkpoint})", flush=True)
     elif checkpoint.exists():
         raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")
@@ -64,9 +67,11 @@ def main(cfg: DictConfig) -> None:
         success = evaluator.success_rate(action_values)
         seconds["evaluate"] += time.perf_counter() - clock
         wall = round(time.perf_counter() - start_time, 3)
-        state["metrics"].append(
-            {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
-        )
+        row = {"episode": episode, "env_steps": state["env_steps"], "success_rate": success, "wall_time_s": wall}
+        if held_out is not None:  # the refined theory's error on the run's own task
+            errors = theory.evaluate(held_out)
+            row.update(theory_state_error=errors["state"], theory_reward_error=errors["reward"])
+        state["metrics"].append(row)
         F.write_metrics(state["metrics"], run_dir / "metrics.csv")
         if logger is not None:
             logger.recording.set_time("env_step", sequence=state["env_steps"])
@@ -79,8 +84,9 @@ def main(cfg: DictConfig) -> None:
     for episode in range(state["episode"] + 1, cfg.episodes + 1):
         record = logger is not None and episode % cfg.logging.explanation_every == 0
         data, first, steps = T.train_episode(
-            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna, targets=record
-        )
+            env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna,
+            targets=record, refinement=refinement, explain=explain,
+        )  # fmt: skip
         if record:
             record_episode(logger, learner, data[first : first + steps], episode, state["env_steps"], arena)
         state["episode"], state["env_steps"] = episode, state["env_steps"] + steps
@@ -88,7 +94,7 @@ def main(cfg: DictConfig) -> None:
             evaluate(episode)
         if episode % cfg.checkpoint_every == 0 or episode == cfg.episodes:
             state["seconds"] = dict(seconds)
-            _checkpoint(checkpoint, cfg, state, learner, rb, egreedy, env, start_time, logger)
+            _checkpoint(checkpoint, cfg, state, learner, rb, egreedy, env, start_time, logger, refinement)
         bar.update()
     bar.close()
     if logger is not None:
@@ -107,7 +113,13 @@ def _arena(task: dict) -> dict:
     return {k: v for k, v in task.items() if k in fields}
 
 
-def _checkpoint(path, cfg, state, learner, rb, egreedy, env, start_time, logger) -> None:
+def _held_out(cfg, task: dict):
+    from envs.transitions import collect_transitions
+
+    return collect_transitions(cfg.theory.held_out_per_action, cfg.theory.seed, stream="held_out", **task)
+
+
+def _checkpoint(path, cfg, state, learner, rb, egreedy, env, start_time, logger, refinement) -> None:
     state["wall_time_s"] = time.perf_counter() - start_time
     if logger is not None:
         logger.flush()
@@ -120,10 +132,12 @@ def _checkpoint(path, cfg, state, learner, rb, egreedy, env, start_time, logger)
         exploration=egreedy.state_dict(),
         rng=F.rng_state(env),
     )
+    if refinement is not None:
+        full["refinement"] = refinement.state_dict()
     F.save_checkpoint(path, full)
 
 
-def _resume(path, cfg, learner, rb, egreedy, env) -> dict:
+def _resume(path, cfg, learner, rb, egreedy, env, refinement) -> dict:
     saved = F.load_checkpoint(path)
     differences = F.config_differences(saved.pop("config", {}), F.resolved_config(cfg))
     if differences:
@@ -133,6 +147,8 @@ def _resume(path, cfg, learner, rb, egreedy, env) -> dict:
             + f"\n(only {', '.join(F.RESUMABLE_CHANGES)} may change on a resume)"
         )
     learner.load_state_dict(saved.pop("learner"))
+    if refinement is not None:  # before the replay is re-explained on write: by the refined theory
+        refinement.load_state_dict(saved.pop("refinement"))
     rb.extend(saved.pop("replay"))  # explained again on write: the same explanations
     egreedy.load_state_dict(saved.pop("exploration"))
     F.set_rng_state(env, saved.pop("rng"))

@@ -16,8 +16,10 @@ from torchrl.envs import Compose, ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule
 
 from ebnn_rl.planning import DynaImagination, LookaheadPolicy
+from ebnn_rl.refinement import TheoryRefinement
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
 from envs.torchrl_env import make_env
+from envs.transitions import collect_transitions
 from recipes.domain_theory import NUM_ACTIONS, load_theory
 from recipes.learners import LocalQuadraticLearner, MLPLearner
 
@@ -81,6 +83,19 @@ def make_dyna(cfg: DictConfig, learner, theory) -> DynaImagination | None:
     )  # fmt: skip
 
 
+def make_refinement(cfg: DictConfig, theory, trained_on: dict) -> TheoryRefinement | None:
+    """``refinement=online``: the theory refitted after every episode on its own training data
+    (the same draws it was trained on: ``theory_size`` per action of the task ``trained_on``)
+    plus the real transitions so far, under its own prior; else ``None``."""
+    if cfg.refinement.name != "online":
+        return None
+    c = cfg.refinement
+    data = collect_transitions(cfg.theory_size, cfg.theory.seed, **trained_on)
+    return TheoryRefinement(
+        theory, data, prior=theory.metadata["prior"], steps=c.steps, batch_size=c.batch_size, lr=c.lr, seed=cfg.seed
+    )
+
+
 def make_exploration(cfg: DictConfig, greedy, action_spec) -> tuple[TensorDictSequential, EGreedyModule]:
     """ε-greedy (TorchRL's ``EGreedyModule``) over the greedy policy."""
     c = cfg.exploration
@@ -107,15 +122,17 @@ def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBas
 
 def train_episode(
     env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None, dyna=None,
-    targets=True,
+    targets=True, refinement=None, explain=None,
 ):  # fmt: skip
-    """One episode of training: collect it, store it (explained as it is written), with ``dyna``
-    imagine episodes from the stored real states and store them too, replay, and anneal ε.
+    """One episode of training: collect it, store it (explained as it is written), with
+    ``refinement`` refit the theory on every real transition so far and re-explain the stored
+    ones with ``explain`` (the buffer's write transform), with ``dyna`` imagine episodes from the
+    stored real states and store them too, replay, and anneal ε.
     Returns ``(data, first, steps)``: all stored transitions after the replay (with their latest
     targets, unless ``targets=False`` and the learner would pay for them), the index of this
     episode's first one, and its length. ``seconds``, a ``Counter``, accumulates the time of
-    each phase (collect, explain, imagine, replay) when given. Real episode ``e`` is trajectory
-    ``e (1 + R)`` and its ``R`` imagined ones follow it."""
+    each phase (collect, explain, refine, imagine, replay) when given. Real episode ``e`` is
+    trajectory ``e (1 + R)`` and its ``R`` imagined ones follow it."""
     clock = time.perf_counter()
 
     def lap(name):
@@ -130,6 +147,10 @@ def train_episode(
     first = len(rb)
     rb.extend(batch if dyna is None else DynaImagination.mark_real(batch))  # explained (E1-E3) as it is written
     lap("explain")
+    if refinement is not None:
+        refinement.refine(real_transitions(rb))
+        TheoryRefinement.reexplain(rb, explain)  # no stale explanations: all under the refined theory
+        lap("refine")
     if dyna is not None:
         dyna.extend(rb, epsilon=float(egreedy.eps))
         lap("imagine")
@@ -139,8 +160,22 @@ def train_episode(
     return data, first, batch.numel()
 
 
+def real_transitions(rb) -> TensorDictBase:
+    """The stored real transitions (Dyna's imagined ones left out)."""
+    data = rb[: len(rb)]
+    if DynaImagination.IMAGINED in data.keys(True):
+        data = data[~data[DynaImagination.IMAGINED].reshape(-1)]
+    return data
+
+
+def theory_task(cfg: DictConfig) -> dict:
+    """The task the theory was trained on: ``theory.task``, or the run's own task when null."""
+    own = cfg.theory.get("task")
+    return OmegaConf.to_container(cfg.task if own is None else own)
+
+
 def make_env_and_theory(cfg: DictConfig):
     task = OmegaConf.to_container(cfg.task)
     env = make_env(seed=cfg.seed, **task)
-    theory = load_theory(cfg.theory, cfg.theory_size, task, progress=cfg.progress)
+    theory = load_theory(cfg.theory, cfg.theory_size, theory_task(cfg), progress=cfg.progress)
     return task, env, theory

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
+import yaml
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
@@ -232,3 +235,42 @@ def test_every_timestep_validates_against_the_tasks_own_specs():
             specs[3].validate(action)
             ts = env.step(action)
     assert seen == {"terminal", "truncated"}
+
+
+# ------------------------------------------------------------------- the transfer variants
+
+VARIANTS = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "recipes" / "config" / "task").glob("*.yaml"))
+
+
+def variant(name: str) -> dict:
+    path = Path(__file__).resolve().parents[1] / "recipes" / "config" / "task" / f"{name}.yaml"
+    return yaml.safe_load(path.read_text()) or {}
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_every_task_variant_passes_the_original_tasks_checks(name):
+    """Each task in recipes/config/task (the transfer study's variants and the original): specs,
+    seeded determinism, the goal's +1 and the obstacle's -1 as terminations, and its own fixed
+    test starts, free and outside its goal."""
+    kwargs = variant(name)
+    arena = nav.Arena(**{k: v for k, v in kwargs.items() if k in nav.Arena.__dataclass_fields__})
+    env = make_env(seed=0, **kwargs)
+    check_env_specs(env)
+    a = make_env(seed=3, **kwargs).rollout(30, break_when_any_done=False)
+    b = make_env(seed=3, **kwargs).rollout(30, policy=replay(a["action"]), break_when_any_done=False)
+    torch.testing.assert_close(a["next", "observation"], b["next", "observation"])
+    gx, gy = arena.goal
+    heading = np.arctan2(-gy, -gx) + np.pi  # facing the goal from the arena's centre side
+    start = [gx - 0.2 * np.cos(heading), gy - 0.2 * np.sin(heading), heading]  # outside the goal (radius 0.15)
+    assert not arena.in_goal(np.array(start[:2]))
+    out = step_from(env, start, 2)["next"]  # straight on: ends 0.05 short of the goal's centre
+    assert out["reward"].item() == 1.0 and out["terminated"].item()
+    ox, oy = arena.obstacle
+    out = step_from(env, [ox - arena.obstacle_size - arena.agent_radius - 0.03, oy, 0.0], 2)["next"]
+    assert out["reward"].item() == -1.0 and env.physics.touched() == "obstacle"
+    starts = nav.test_starts(100, seed=0, **kwargs)
+    np.testing.assert_array_equal(starts, nav.test_starts(100, seed=0, **kwargs))
+    assert arena.is_free(starts[:, :2]).all() and not arena.in_goal(starts[:, :2]).any()
+    assert len(np.unique(starts, axis=0)) == 100
+    view = arena.local_view(starts)
+    np.testing.assert_allclose(arena.pose_from_local_view(view)[:, :2], starts[:, :2], atol=1e-9)

@@ -122,6 +122,30 @@ def test_fit_is_seeded(data):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("hidden", [12, (8, 6)])
+def test_renormalise_keeps_every_prediction_and_jacobian(data, hidden):
+    models = random_models(seed=1, hidden=hidden)
+    obs, act = data[1]["observation"][:300], data[1]["action"][:300]
+    before = models.explain(obs, act)
+    train = data[0]
+    models.renormalise(train["observation"], train["action"], train["next", "observation"], train["next", "reward"])
+    for x, y in zip(before, models.explain(obs, act)):
+        torch.testing.assert_close(x, y, atol=2e-5, rtol=1e-5)
+    # the scales are now the data's (a reward head trained on zeros would have kept the 1e-2 floor)
+    assert models.out_std[:, -1].min() > 0.1
+
+
+def test_a_warm_started_fit_continues_from_the_current_function(data, trained):
+    copy = ActionModels(4, 5, 12, angle_dims=ANGLES)
+    copy.load_state_dict(trained.state_dict())
+    before = copy.evaluate(data[1])
+    copy.fit(data[0][:500], steps=1, lr=1e-6, warm_start=True)  # one tiny step: the function barely moves
+    after = copy.evaluate(data[1])
+    assert after["state"] == pytest.approx(before["state"], rel=1e-3)
+    fresh = ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data[0][:500], steps=1, lr=1e-6)  # from scratch
+    assert fresh.evaluate(data[1])["state"] > 10 * before["state"]
+
+
 def test_save_load_round_trip(tmp_path, trained, data):
     trained.metadata["task"] = task_config()
     path = tmp_path / "theory.pt"

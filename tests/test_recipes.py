@@ -100,7 +100,9 @@ def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir)
 
 
 def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir):
-    args = ["episodes=40", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20"]
+    # with the theory refined online: the refined theory (and its refit count) is in the checkpoint
+    args = ["episodes=40", "checkpoint_every=3", "evaluation.eval_every=3", "evaluation.test_starts=20",
+            "refinement=online", "refinement.steps=10"]  # fmt: skip
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     train(whole, theory_dir, *args)
     proc = train(killed, theory_dir, *args, wait=False)
@@ -115,6 +117,8 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir
     # the resumed process starts where the checkpoint left off, not from episode 0
     assert f"resuming from episode {checkpoint['episode']} " in out.stdout
     assert without_wall_time(metrics(killed)) == without_wall_time(metrics(whole))
+    errors = [float(row["theory_state_error"]) for row in metrics(whole)]
+    assert len(set(errors)) > 1  # the theory was refined along the way
     # the recording up to the kill is repaired and verifies; the resumed part is a second file
     verify = [rerun_cli(), "rrd", "verify"]
     for rrd in (killed / "ebnn.rrd", killed / "ebnn.1.rrd"):
@@ -159,6 +163,17 @@ def test_bad_config_fails_before_anything_is_written(tmp_path, theory_dir):
     assert "exploration.eps_init must be a finite number in [0, 1]" in out.stderr  # every problem at once
     assert not any((tmp_path / "bad").glob("*"))
     assert time.perf_counter() - start < 60
+
+
+def test_a_theory_of_the_original_task_serves_a_transfer_variant(local_run, tmp_path, theory_dir):
+    # task=goal_sw with theory.task={} (the original task's): the module's theory is loaded, none is trained
+    before = sorted(p.name for p in theory_dir.iterdir())
+    run = tmp_path / "transfer"
+    train(run, theory_dir, "task=goal_sw", "theory.task={}", "episodes=2", "evaluation.eval_every=2",
+          "evaluation.test_starts=10", "logging.rerun=false")  # fmt: skip
+    assert sorted(p.name for p in theory_dir.iterdir()) == before and len(metrics(run)) == 2
+    out = train(tmp_path / "bad", theory_dir, "task=goal_sw", "+theory.task.goal=[5,5]", check=False)
+    assert out.returncode != 0 and "theory.task (the task the theory was trained on)" in out.stderr
 
 
 def test_missing_theory_that_cannot_be_made(tmp_path):

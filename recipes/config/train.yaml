@@ -13,6 +13,7 @@ defaults:
   - evaluation: default
   - logging: default
   - planner: none           # none | dyna | lookahead: model-based baselines on the same theory
+  - refinement: none        # none | online: the theory refined from the control episodes (lifelong EBNN)
   - _self_
 seed: 0
 episodes: 60                # training episodes

@@ -12,3 +12,4 @@ selection_batch_size: 128
 held_out_per_action: 2000   # 10,000 held-out transitions
 seed: 0
 dir: ${oc.env:EBNN_CACHE,${oc.env:HOME}/.cache/ebnn_rl}/theories
+task: null         # the task the theory was trained on (transfer: another task's); null: the run's own

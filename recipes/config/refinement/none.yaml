@@ -1,0 +1,2 @@
+# The theory stays as it was trained (the paper's setting).
+name: none

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The model-based study: EBNN against Dyna and model-based lookahead on the same nine theories,
+# deterministic and noisy (docs/model_based.md). In order:
+#   1. tune Dyna's rollouts x horizon and the lookahead's depth x terminal reward (6 settings
+#      each, as EBNN's e_max got), on the inductive learner they drive, validation starts, seeds 100-102;
+#   2. the sweep: Dyna and lookahead on all nine theories, EBNN with uniform weights on the seven
+#      middle ones (the Fig. 4 sweep has LOB*, the ends' uniform runs and the inductive learner,
+#      five seeds of which are rerun to time them and check they are unchanged), 5 seeds, test
+#      starts; the neural Q with each planner on the weakest and the best theory;
+#   3. noise: theories retrained on the task with actuation noise 0.2, then EBNN (LOB*, uniform),
+#      the inductive learner, Dyna and lookahead on the weakest and the best of them;
+#   4. the report: python recipes/model_based.py (recipes/results/model_based.{md,png}).
+# The Fig. 4 study (recipes/study.sh) must have run first: its sweep is read, not rerun.
+#   bash recipes/model_based.sh results_dir=recipes/results overwrite=true
+#   STUDY_STEPS="sweep report" bash recipes/model_based.sh ...   # some steps only
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1  # one thread per process: joblib runs one per core
+out=${STUDY_DIR:-multirun}
+train() { python recipes/train.py -m "$@"; }
+kept() { python recipes/tuned.py "$1"; }
+clock() { echo "[model-based] $(date +%T) $*"; }
+steps=" ${STUDY_STEPS:-tune sweep noisy report} "
+step() { [[ "$steps" == *" $1 "* ]]; }
+
+if step tune; then
+  clock "tuning Dyna and lookahead"
+  train +sweep=tune_dyna hydra.sweep.dir="$out/tune_dyna"
+  train +sweep=tune_lookahead hydra.sweep.dir="$out/tune_lookahead"
+fi
+dyna=$(kept "$out/tune_dyna"); look=$(kept "$out/tune_lookahead")
+clock "kept: Dyna $dyna; lookahead $look"
+
+# shellcheck disable=SC2086  # the kept settings are several overrides
+if step sweep; then
+  clock "sweep"
+  train +sweep=mb_dyna $dyna hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_lookahead $look hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_uniform_middle hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_inductive hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_mlp planner=dyna $dyna hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_mlp planner=lookahead $look hydra.sweep.dir="$out/model_based"
+fi
+# shellcheck disable=SC2086
+if step noisy; then
+  clock "noise: theories, then the runs"
+  python recipes/pretrain_domain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' \
+    results_dir=recipes/results/noisy progress=false
+  train +sweep=mb_noisy hydra.sweep.dir="$out/model_based_noisy"
+  train +sweep=mb_noisy_planner planner=dyna $dyna hydra.sweep.dir="$out/model_based_noisy"
+  train +sweep=mb_noisy_planner planner=lookahead $look hydra.sweep.dir="$out/model_based_noisy"
+fi
+if step report; then
+  clock "report"
+  python recipes/model_based.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
+    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead]" "$@"
+fi
+clock "done"

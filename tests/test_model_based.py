@@ -1,0 +1,108 @@
+"""The model-based study's aggregation on synthetic run directories with known curves."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from recipes import fig4_report as R
+from recipes import model_based_report as M
+
+EPISODES = np.arange(0, 101, 10)
+
+
+def write_run(folder, *, weighting="lob", planner=None, theory_size=8192, seed=0, noise=None, success, seconds=None):
+    folder.mkdir(parents=True)
+    (folder / ".hydra").mkdir()
+    cfg = {"learner": {"name": "local_quadratic"}, "weighting": weighting, "theory_size": theory_size, "seed": seed}
+    cfg["episodes"] = int(EPISODES[-1])
+    if planner is not None:  # runs saved before the planner group existed have no planner key
+        cfg["planner"] = planner
+    if noise is not None:
+        cfg["task"] = {"actuation_noise": noise}
+    (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with open(folder / "metrics.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["episode", "env_steps", "success_rate", "wall_time_s"])
+        for e, s in zip(EPISODES, success):
+            writer.writerow([e, 10 * e, s, 0.1 * e])
+    if seconds is not None:
+        (folder / "timing.json").write_text(json.dumps(seconds))
+
+
+def ramp(reach_at: float) -> np.ndarray:
+    return np.clip(EPISODES / reach_at, 0, 1)
+
+
+DYNA = {"name": "dyna", "rollouts": 4, "horizon": 5, "terminal_reward": 0.5}
+NONE = {"name": "none"}
+
+
+@pytest.fixture
+def study(tmp_path):
+    """Fig. 4-era runs (no planner key): EBNN reaches 100% at 20 episodes with the best theory,
+    40 with the weak one, inductive at 80. Today's runs: Dyna at 30 (best) and 90 (weak), a
+    rerun of two inductive seeds, and the noisy task's EBNN."""
+    fig4, today = tmp_path / "fig4", tmp_path / "today"
+    for seed in range(4):
+        write_run(fig4 / f"none/{seed}", weighting="none", seed=seed, success=ramp(80))
+        for size, reach in ((5, 40), (8192, 20)):
+            write_run(fig4 / f"lob/{size}/{seed}", theory_size=size, seed=seed, success=ramp(reach))
+        for size, reach in ((5, 90), (8192, 30)):
+            seconds = {"collect": 1.0, "imagine": 2.0, "replay": 3.0, "evaluate": 4.0, "run": 11.0}
+            write_run(
+                today / f"dyna/{size}/{seed}", weighting="none", planner=DYNA, theory_size=size, seed=seed,
+                success=ramp(reach), seconds=seconds,
+            )  # fmt: skip
+        write_run(today / f"noisy/{seed}", planner=NONE, seed=seed, noise=0.2, success=ramp(60))
+    for seed in range(2):
+        write_run(today / f"none/{seed}", weighting="none", planner=NONE, seed=seed, success=ramp(80))
+    return fig4, today
+
+
+def test_conditions_split_by_method_theory_and_noise(study):
+    fig4, today = (R.load_runs([d]) for d in study)
+    groups = M.group(fig4 + today)
+    assert set(groups) == {
+        ("local_quadratic", "none", None, 0.0),
+        ("local_quadratic", "lob", 5, 0.0),
+        ("local_quadratic", "lob", 8192, 0.0),
+        ("local_quadratic", "dyna", 5, 0.0),  # Dyna drives the inductive learner but keeps its theory
+        ("local_quadratic", "dyna", 8192, 0.0),
+        ("local_quadratic", "lob", 8192, 0.2),
+    }
+    assert len(groups[("local_quadratic", "none", None, 0.0)]) == 4  # a seed rerun today counts once
+    assert M.same_runs(fig4, today) == (2, 2)  # and its curves are those of the Fig. 4 runs
+
+
+def test_a_planner_run_with_other_settings_is_refused(study, tmp_path):
+    other = {**DYNA, "rollouts": 8}
+    write_run(tmp_path / "other", weighting="none", planner=other, theory_size=5, seed=9, success=ramp(90))
+    runs = R.load_runs([*study, tmp_path / "other"])
+    with pytest.raises(ValueError, match=r"planner\.rollouts"):
+        M.group(runs)
+
+
+def test_decisions_and_table_give_the_known_answers(study, tmp_path):
+    table = M.rows(M.group(R.load_runs(list(study))), window=1, reps=200)
+    by = {(r.method, r.theory, r.noise): r for r in table}
+    best, weak = by[("lob", 8192, 0.0)], by[("dyna", 5, 0.0)]
+    assert best.to80.point == 20 and best.censored80 == 0
+    np.testing.assert_allclose(best.area.point, R.run_area(R.Run("x", "lob", 1, 0, EPISODES, ramp(20))))
+    assert weak.to80.point == 80 and weak.area.point < by[("none", None, 0.0)].area.point
+    assert M.decide(M.difference(by[("lob", 5, 0.0)], weak, reps=200)) == "better"
+    assert M.decide(M.difference(weak, by[("lob", 5, 0.0)], reps=200)) == "worse"
+    errors = {0.0: {5: 0.2, 8192: 0.01}, 0.2: {8192: 0.05}}
+    M.plot(table, errors, tmp_path / "model_based.png")
+    assert (tmp_path / "model_based.png").stat().st_size > 10_000
+
+
+def test_cost_per_episode_reads_each_runs_timing(study):
+    costs = M.cost_per_episode([study[1]])
+    dyna = costs[("local_quadratic", "dyna", 0.0)]
+    assert dyna["runs"] == 8
+    assert dyna["imagine"] == pytest.approx(1e3 * 2.0 / 100) and dyna["run"] == pytest.approx(1e3 * 11.0 / 100)
