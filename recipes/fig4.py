@@ -88,7 +88,8 @@ def tuning_table(runs: list[R.Run]) -> list[str]:
     lines = []
     for (learner, weighting), members in sorted(R.by_kind(runs).items()):
         tuned, scores, best = R.setting_scores(members)
-        theories = sorted({m.theory_size for m in members}) if weighting != "none" else ["-"]
+        theories = sorted({m.theory_size for m in members})  # one, unused, for the inductive learner alone
+        theories = theories if weighting != "none" or len(theories) > 1 else ["-"]
         seeds = sorted({m.seed for m in members})
         lines += [
             "",

@@ -30,6 +30,7 @@ class Run:
     episodes: np.ndarray
     success: np.ndarray
     settings: dict = field(default_factory=dict)
+    folder: Path | None = None  # the run directory it was read from
 
     @property
     def condition(self) -> tuple:
@@ -60,6 +61,7 @@ def load_runs(sweep_dirs) -> list[Run]:
                     episodes=np.array([int(r["episode"]) for r in rows]),
                     success=np.array([float(r["success_rate"]) for r in rows]),
                     settings=cfg,
+                    folder=folder,
                 )
             )
     if not runs:

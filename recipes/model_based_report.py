@@ -44,27 +44,37 @@ def condition(run: R.Run) -> tuple:
     return (run.learner, m, None if m == "none" else run.theory_size, noise(run))
 
 
-def group(runs: list[R.Run]) -> dict[tuple, list[R.Run]]:
-    """Runs by condition, one run per seed (a seed run twice, e.g. an inductive learner swept over
-    theories, is kept once: its largest theory's), refusing conditions whose runs differ in any
-    saved setting or evaluation grid (as ``fig4_report.group`` does)."""
+def group(runs: list[R.Run], key=condition) -> dict[tuple, list[R.Run]]:
+    """Runs by ``key(run)`` (default: :func:`condition`), one run per seed (a seed run twice, e.g.
+    an inductive learner swept over theories, is kept once: its largest theory's), refusing
+    conditions whose runs differ in any saved setting or evaluation grid (as
+    ``fig4_report.group`` does)."""
     by_seed: dict[tuple, R.Run] = {}
     for run in runs:
-        key = (*condition(run), run.seed)
-        if key not in by_seed or run.theory_size > by_seed[key].theory_size:
-            by_seed[key] = run
+        key_ = (*key(run), run.seed)
+        if key_ not in by_seed or run.theory_size > by_seed[key_].theory_size:
+            by_seed[key_] = run
     groups: dict[tuple, list[R.Run]] = {}
-    for key, run in sorted(by_seed.items(), key=lambda kv: str(kv[0])):
-        groups.setdefault(key[:-1], []).append(run)
+    for key_, run in sorted(by_seed.items(), key=lambda kv: str(kv[0])):
+        groups.setdefault(key_[:-1], []).append(run)
     for cond, members in groups.items():
         differing = R.settings_that_differ(members)
-        if cond[1] not in ("dyna", "lookahead"):  # runs saved before the planner group have no planner key
-            differing = [d for d in differing if not d.startswith("planner.")]
+        # runs saved before a config group existed have no key for it: its default, "none"
+        for group_name in ("planner", "refinement"):
+            if flatten_get(members, f"{group_name}.name") <= {"none", None}:
+                differing = [d for d in differing if not d.startswith(f"{group_name}.")]
         if differing:
             raise ValueError(f"runs of {cond} differ in {'; '.join(differing)}: not one condition")
         if any(not np.array_equal(m.episodes, members[0].episodes) for m in members):
             raise ValueError(f"runs of {cond} were evaluated at different episodes")
     return groups
+
+
+def flatten_get(members: list[R.Run], key: str) -> set:
+    """The values ``key`` takes over ``members``' saved settings (``None`` where absent)."""
+    from ebnn_rl._utils import flatten
+
+    return {flatten(m.settings).get(key) for m in members}
 
 
 def planner_settings(members: list[R.Run]) -> str:

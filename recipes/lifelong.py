@@ -1,0 +1,174 @@
+"""Lifelong EBNN's report: weak theories refined online (study A) and one theory carried to new
+tasks (study B); ``lifelong.md``, ``lifelong.png`` and ``transfer.png``.
+
+    bash recipes/lifelong.sh                 # the studies, then this report
+    python recipes/lifelong.py results_dir=outputs/results
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from ebnn_rl._utils import atomic_write
+from recipes import fig4_report as R
+from recipes import lifelong_report as L
+from recipes import model_based_report as M
+
+METHODS = {("none", "none"): "inductive", ("lob", "none"): "EBNN, frozen theory", ("lob", "online"): "EBNN, refined"}
+
+
+@hydra.main(config_path="config", config_name="lifelong", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    out = Path(cfg.results_dir)
+    if (out / "lifelong.md").exists() and not cfg.overwrite:
+        raise FileExistsError(f"{out} holds lifelong results already: pass overwrite=true, or a results_dir")
+    dirs = [*cfg.fig4_dirs, *cfg.lifelong_dirs, *cfg.model_based_dirs, *cfg.transfer_dirs]
+    runs = [r for r in R.load_runs([d for d in dirs if Path(d).exists()]) if r.learner == "local_quadratic"]
+    runs = [r for r in runs if not (r.settings.get("task") or {}).get("actuation_noise")]  # the noisy study aside
+    names = L.task_names()
+    conds = L.conditions(M.group(runs, key=L.key_of(names)), cfg.window, cfg.reps)
+    out.mkdir(parents=True, exist_ok=True)
+    frozen = R.read_theory_errors(Path(cfg.fig3c))
+    lines = ["# Lifelong EBNN: theories refined online, and carried to new tasks", ""]
+    lines += _study_a(cfg, conds, frozen, out)
+    lines += _study_b(cfg, conds, names, out)
+    lines += _cost(dirs)
+    with atomic_write(out / "lifelong.md") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _study_a(cfg, conds, frozen, out) -> list[str]:
+    theories = list(cfg.weak_theories)
+    ind = conds.get(("local_quadratic", "none", "none", None, L.ORIGINAL))
+    lines = [
+        "## Study A: weak theories refined online (local quadratic Q, original task, test starts)",
+        "",
+        "Area under the curve and episodes to 80%: IQM over seeds, rliable stratified-bootstrap 95% intervals.",
+        "The theory's held-out error is state + reward MSE on 10,000 held-out transitions of the task.",
+        "",
+        "| method | theory | seeds | area | episodes to 80% | theory error: frozen | after "
+        + " | after ".join(map(str, cfg.error_episodes))
+        + " episodes |",
+        "|---|---|---|---|---|---|" + "---|" * len(cfg.error_episodes),
+    ]
+    curves, errors = {}, {}
+    for size in theories:
+        errors[size] = {"references": {size: frozen[size], cfg.reference_theory: frozen[cfg.reference_theory]}}
+        for method in ("lob", "dyna"):
+            for ref in ("none", "online"):
+                c = conds.get(("local_quadratic", method, ref, size, L.ORIGINAL))
+                if c is None:
+                    continue
+                if method == "lob":
+                    curves[("lob", ref, size)] = R.aggregate(c.members, cfg.window, cfg.reps)
+                at = L.theory_error_at(c.members, cfg.error_episodes, cfg.reps) if ref == "online" else {}
+                if method == "lob" and ref == "online":
+                    episodes = sorted({int(e) for m in c.members for e in m.episodes if e > 0})
+                    errors[size]["refined"] = L.theory_error_at(c.members, episodes, cfg.reps)
+                label = f"{'EBNN (LOB*)' if method == 'lob' else 'Dyna'}, {'refined' if ref == 'online' else 'frozen'}"
+                cells = [at[e].fmt(4) if e in at else "-" for e in cfg.error_episodes]
+                lines.append(
+                    f"| {label} | {size} | {len(c.members)} | {c.area} | {_to80(c)} | {frozen[size]:.4f} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
+    if ind is not None:
+        curves[("none", "none", None)] = R.aggregate(ind.members, cfg.window, cfg.reps)
+        lines.append(
+            f"| inductive | - | {len(ind.members)} | {ind.area} | {_to80(ind)} | - |" + " - |" * len(cfg.error_episodes)
+        )
+    lines += [
+        "",
+        "Area differences (joint 95% intervals):",
+        "",
+        "| theory | refined − frozen (EBNN) | refined EBNN − inductive | refined − frozen (Dyna) |",
+        "|---|---|---|---|",
+    ]
+    for size in theories:
+        cells = []
+        for m1, r1, m2, r2 in (
+            ("lob", "online", "lob", "none"),
+            ("lob", "online", "none", "none"),
+            ("dyna", "online", "dyna", "none"),
+        ):
+            a = conds.get(("local_quadratic", m1, r1, size, L.ORIGINAL))
+            b = ind if m2 == "none" else conds.get(("local_quadratic", m2, r2, size, L.ORIGINAL))
+            if a is None or b is None:
+                cells.append("-")
+                continue
+            e = R.estimate(lambda x, y: R.iqm(x) - R.iqm(y), a.scores.area, b.scores.area, reps=cfg.reps)
+            cells.append(f"{e.fmt(3)} {M.decide(e)}")
+        lines.append(f"| {size} | " + " | ".join(cells) + " |")
+    L.plot_lifelong(curves, errors, theories, out / "lifelong.png")
+    return [*lines, ""]
+
+
+def _study_b(cfg, conds, names, out) -> list[str]:
+    table = {}
+    for task in [L.ORIGINAL, *sorted(n for n in names if n != L.ORIGINAL)]:
+        row = {}
+        for (method, ref), label in METHODS.items():
+            c = conds.get(("local_quadratic", method, ref, None if method == "none" else 8192, task))
+            if c is not None:
+                row[label] = c
+        if len(row) > 1:
+            table[task] = row
+    if not table:
+        return ["## Study B: transfer (not run)", ""]
+    lines = [
+        "## Study B: one theory (8192/action, trained on the original task) carried to new tasks",
+        "",
+        "Each task learned from scratch on its own test starts. Episodes to 80%: IQM [95% interval]; the",
+        "headline ratio is inductive / EBNN (joint interval).",
+        "",
+        "| task | " + " | ".join(METHODS.values()) + " | ratio, frozen | ratio, refined |",
+        "|---|" + "---|" * (len(METHODS) + 2),
+    ]
+    ratio = lambda a, b: R.estimate(lambda x, y: R.iqm(x) / R.iqm(y), a.scores.to80, b.scores.to80, reps=cfg.reps)  # noqa: E731
+    for task, row in table.items():
+        cells = [_to80(row[m]) if m in row else "-" for m in METHODS.values()]
+        ind = row.get("inductive")
+        for m in ("EBNN, frozen theory", "EBNN, refined"):
+            cells.append(ratio(ind, row[m]).fmt(2) if ind is not None and m in row else "-")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    complete = [t for t, row in table.items() if len(row) == len(METHODS)]
+    if complete:
+        lines += [
+            "",
+            f"Over the {len(complete)} tasks with every method ({', '.join(complete)}): total episodes to 80%",
+            "",
+        ]
+        totals = {m: L.total_episodes_to_80([table[t][m] for t in complete], cfg.reps) for m in METHODS.values()}
+        for m, e in totals.items():
+            lines.append(f"- {m}: {e.fmt(0)}")
+        for m in ("EBNN, frozen theory", "EBNN, refined"):
+            r = L.ratio_of_totals([table[t]["inductive"] for t in complete], [table[t][m] for t in complete], cfg.reps)
+            lines.append(f"- inductive / {m}: {r.fmt(2)}")
+    L.plot_transfer(table, out / "transfer.png")
+    return [*lines, ""]
+
+
+def _cost(dirs) -> list[str]:
+    costs = M.cost_per_episode([d for d in dirs[1:] if Path(d).exists()])  # runs of this code only (not Fig. 4's)
+    lines = ["## Cost per training episode (ms, mean over runs; refine: the refit and the re-explanation)", ""]
+    lines += ["| method | runs | refine | replay | evaluate | total |", "|---|---|---|---|---|---|"]
+    for (learner, m, noise), c in sorted(costs.items()):
+        if learner == "local_quadratic" and not noise:
+            lines.append(
+                f"| {M.LABELS[m]} | {c['runs']} | {c.get('refine', 0):.1f} | {c.get('replay', 0):.1f} | "
+                f"{c.get('evaluate', 0):.1f} | {c['run']:.1f} |"
+            )
+    return lines
+
+
+def _to80(c) -> str:
+    text = f"{c.to80.point:.0f} [{c.to80.low:.0f}, {c.to80.high:.0f}]"
+    return text + (f" ({c.scores.censored80} censored)" if c.scores.censored80 else "")
+
+
+if __name__ == "__main__":
+    main()

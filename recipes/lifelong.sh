@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Lifelong EBNN (docs/lifelong.md), in order:
+#   A. the three weakest theories and the best, refined online, LOB*, 10 seeds (frozen: the Fig. 4
+#      runs, plus seeds 5-9 for 13 and 32); then the same with Dyna (5 seeds; its frozen runs are
+#      the model-based study's, whose tuned Dyna settings it reads);
+#   B. the four task variants from scratch: inductive, EBNN with the original task's best theory,
+#      frozen and refined, 5 seeds;
+#   then the report: python recipes/lifelong.py (recipes/results/lifelong.{md,png}, transfer.png).
+# The Fig. 4 study (recipes/study.sh) and the model-based tuning (recipes/model_based.sh) come first.
+#   bash recipes/lifelong.sh results_dir=recipes/results overwrite=true
+#   STUDY_STEPS="transfer report" bash recipes/lifelong.sh ...   # some steps only
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1  # one thread per process: joblib runs one per core
+out=${STUDY_DIR:-multirun}
+train() { python recipes/train.py -m "$@"; }
+clock() { echo "[lifelong] $(date +%T) $*"; }
+steps=" ${STUDY_STEPS:-refine dyna transfer report} "
+step() { [[ "$steps" == *" $1 "* ]]; }
+
+if step refine; then
+  clock "study A: refined theories"
+  train +sweep=lifelong hydra.sweep.dir="$out/lifelong"
+  train +sweep=lifelong_frozen hydra.sweep.dir="$out/lifelong"
+fi
+if step dyna; then
+  dyna=$(python recipes/tuned.py "$out/tune_dyna")
+  clock "study A with Dyna ($dyna)"
+  # shellcheck disable=SC2086  # the kept settings are several overrides
+  train +sweep=lifelong_dyna $dyna hydra.sweep.dir="$out/lifelong"
+fi
+if step transfer; then
+  clock "study B: transfer"
+  train +sweep=transfer hydra.sweep.dir="$out/transfer"
+  train +sweep=transfer_refined hydra.sweep.dir="$out/transfer"
+fi
+if step report; then
+  clock "report"
+  python recipes/lifelong.py fig4_dirs="[$out/fig4]" lifelong_dirs="[$out/lifelong]" \
+    model_based_dirs="[$out/model_based]" transfer_dirs="[$out/transfer]" "$@"
+fi
+clock "done"
