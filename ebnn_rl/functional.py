@@ -274,7 +274,6 @@ class _EpisodeLayout:
         ends = torch.nonzero(flat.reshape(-1)).squeeze(-1)
         starts = torch.cat([ends.new_zeros(1), ends[:-1] + 1])
         self.lengths = ends - starts + 1
-        self.num_episodes = len(ends)
         steps = torch.arange(int(self.lengths.max()), device=cut.device)[:, None]  # [L, 1]
         self.mask = steps < self.lengths  # [L, E]
         self.index = torch.minimum(starts + steps, ends)  # [L, E] into the row-major [rows * T]

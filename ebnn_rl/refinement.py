@@ -37,8 +37,8 @@ class TheoryRefinement:
             per step, learning rate.
         seed: refit ``i`` draws its batches from ``seed + i``: a resumed run refits the same way.
 
-    A refit leaves the theory's normalisation as it was trained (it is part of the model), and
-    continues from its current weights.
+    A refit continues from the current function: the normalisation is reset from the refit's
+    data by ``ActionModels.renormalise``, which changes no prediction, then Adam takes ``steps``.
     """
 
     def __init__(

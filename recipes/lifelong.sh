@@ -11,12 +11,9 @@
 #   STUDY_STEPS="transfer report" bash recipes/lifelong.sh ...   # some steps only
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1  # one thread per process: joblib runs one per core
-out=${STUDY_DIR:-multirun}
-train() { python recipes/train.py -m "$@"; }
-clock() { echo "[lifelong] $(date +%T) $*"; }
-steps=" ${STUDY_STEPS:-refine dyna transfer report} "
-step() { [[ "$steps" == *" $1 "* ]]; }
+study_name=lifelong default_steps="refine dyna transfer report"
+# shellcheck source=recipes/study_lib.sh
+source recipes/study_lib.sh
 
 if step refine; then
   clock "study A: refined theories"

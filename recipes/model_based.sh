@@ -15,13 +15,9 @@
 #   STUDY_STEPS="sweep report" bash recipes/model_based.sh ...   # some steps only
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1  # one thread per process: joblib runs one per core
-out=${STUDY_DIR:-multirun}
-train() { python recipes/train.py -m "$@"; }
-kept() { python recipes/tuned.py "$1"; }
-clock() { echo "[model-based] $(date +%T) $*"; }
-steps=" ${STUDY_STEPS:-tune sweep noisy report} "
-step() { [[ "$steps" == *" $1 "* ]]; }
+study_name=model-based default_steps="tune sweep noisy report"
+# shellcheck source=recipes/study_lib.sh
+source recipes/study_lib.sh
 
 if step tune; then
   clock "tuning Dyna and lookahead"

@@ -10,13 +10,9 @@
 #   STUDY_STEPS="sweep report" bash recipes/study.sh ...   # some steps only (the tuning already run)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1  # one thread per process: joblib runs one per core
-out=${STUDY_DIR:-multirun}
-train() { python recipes/train.py -m "$@"; }
-kept() { python recipes/tuned.py "$1"; }
-clock() { echo "[study] $(date +%T) $*"; }
-steps=" ${STUDY_STEPS:-tune sweep report} "
-step() { [[ "$steps" == *" $1 "* ]]; }
+study_name=study default_steps="tune sweep report"
+# shellcheck source=recipes/study_lib.sh
+source recipes/study_lib.sh
 
 if step tune; then
   clock "tuning, step 1: shared inductive settings"

@@ -133,6 +133,8 @@ def train_episode(
     episode's first one, and its length. ``seconds``, a ``Counter``, accumulates the time of
     each phase (collect, explain, refine, imagine, replay) when given. Real episode ``e`` is
     trajectory ``e (1 + R)`` and its ``R`` imagined ones follow it."""
+    if refinement is not None and explain is None:
+        raise ValueError("train_episode: refinement needs explain, the buffer's write transform, to re-explain with")
     clock = time.perf_counter()
 
     def lap(name):

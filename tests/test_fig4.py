@@ -11,28 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _runs import ramp, write_run
 
 from recipes import fig4_report as R
 
 ROOT = Path(__file__).resolve().parents[1]
-EPISODES = np.arange(0, 101, 10)
-
-
-def write_run(folder: Path, *, learner="local_quadratic", weighting="lob", theory_size=8192, seed=0, success):
-    folder.mkdir(parents=True)
-    (folder / ".hydra").mkdir()
-    cfg = {"learner": {"name": learner}, "weighting": weighting, "theory_size": theory_size, "seed": seed}
-    (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    with open(folder / "metrics.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["episode", "env_steps", "success_rate", "wall_time_s"])
-        for e, s in zip(EPISODES, success):
-            writer.writerow([e, 10 * e, s, 0.1 * e])
-
-
-def ramp(reach_at: float, top: float = 1.0) -> np.ndarray:
-    """Success rising linearly from 0 to ``top`` at episode ``reach_at``, then flat."""
-    return np.clip(EPISODES / reach_at, 0, 1) * top
 
 
 SIZES_AND_REACH = ((5, 100), (13, 90), (80, 60), (510, 40), (8192, 20))

@@ -2,37 +2,21 @@
 
 from __future__ import annotations
 
-import csv
-
-import numpy as np
+import _runs
 import pytest
-import yaml
+from _runs import EPISODES, ramp
 
 from recipes import fig4_report as R
 from recipes import lifelong_report as L
 from recipes import model_based_report as M
 
-EPISODES = np.arange(0, 101, 10)
 
-
-def write_run(folder, *, weighting="lob", refinement="none", task=None, seed=0, success, theory_errors=None):
-    folder.mkdir(parents=True)
-    (folder / ".hydra").mkdir()
-    cfg = {"learner": {"name": "local_quadratic"}, "weighting": weighting, "theory_size": 8192, "seed": seed,
-           "refinement": {"name": refinement}, "planner": {"name": "none"}, "task": task or {}}  # fmt: skip
-    (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    with open(folder / "metrics.csv", "w", newline="") as f:
-        fields = ["episode", "env_steps", "success_rate", "wall_time_s"]
-        fields += ["theory_state_error", "theory_reward_error"] if theory_errors is not None else []
-        writer = csv.writer(f)
-        writer.writerow(fields)
-        for i, (e, s) in enumerate(zip(EPISODES, success)):
-            extra = [theory_errors[i], 0.0] if theory_errors is not None else []
-            writer.writerow([e, 10 * e, s, 0.1 * e, *extra])
-
-
-def ramp(reach_at: float) -> np.ndarray:
-    return np.clip(EPISODES / reach_at, 0, 1)
+def write_run(folder, *, refinement="none", task=None, theory_errors=None, **kwargs):
+    settings = {"refinement": {"name": refinement}, "planner": {"name": "none"}, "task": task or {}}
+    columns = None if theory_errors is None else {
+        "theory_state_error": theory_errors, "theory_reward_error": [0.0] * len(theory_errors)
+    }  # fmt: skip
+    _runs.write_run(folder, settings=settings, columns=columns, **kwargs)
 
 
 @pytest.fixture

@@ -2,40 +2,20 @@
 
 from __future__ import annotations
 
-import csv
-import json
-
+import _runs
 import numpy as np
 import pytest
-import yaml
+from _runs import EPISODES, ramp
 
 from recipes import fig4_report as R
 from recipes import model_based_report as M
 
-EPISODES = np.arange(0, 101, 10)
 
-
-def write_run(folder, *, weighting="lob", planner=None, theory_size=8192, seed=0, noise=None, success, seconds=None):
-    folder.mkdir(parents=True)
-    (folder / ".hydra").mkdir()
-    cfg = {"learner": {"name": "local_quadratic"}, "weighting": weighting, "theory_size": theory_size, "seed": seed}
-    cfg["episodes"] = int(EPISODES[-1])
-    if planner is not None:  # runs saved before the planner group existed have no planner key
-        cfg["planner"] = planner
+def write_run(folder, *, planner=None, noise=None, **kwargs):
+    settings = {} if planner is None else {"planner": planner}  # Fig. 4-era runs have no planner key
     if noise is not None:
-        cfg["task"] = {"actuation_noise": noise}
-    (folder / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    with open(folder / "metrics.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["episode", "env_steps", "success_rate", "wall_time_s"])
-        for e, s in zip(EPISODES, success):
-            writer.writerow([e, 10 * e, s, 0.1 * e])
-    if seconds is not None:
-        (folder / "timing.json").write_text(json.dumps(seconds))
-
-
-def ramp(reach_at: float) -> np.ndarray:
-    return np.clip(EPISODES / reach_at, 0, 1)
+        settings["task"] = {"actuation_noise": noise}
+    _runs.write_run(folder, settings=settings, **kwargs)
 
 
 DYNA = {"name": "dyna", "rollouts": 4, "horizon": 5, "terminal_reward": 0.5}

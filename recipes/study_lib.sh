@@ -1,0 +1,11 @@
+# shellcheck shell=bash
+# Sourced by the study scripts (study.sh, model_based.sh, lifelong.sh) after they set
+# study_name and default_steps: one thread per process (joblib runs one per core), the output
+# folder, the train / kept / clock helpers and the STUDY_STEPS filter.
+export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1
+out=${STUDY_DIR:-multirun}
+train() { python recipes/train.py -m "$@"; }
+kept() { python recipes/tuned.py "$1"; }
+clock() { echo "[${study_name:?}] $(date +%T) $*"; }
+steps=" ${STUDY_STEPS:-${default_steps:?}} "
+step() { [[ "$steps" == *" $1 "* ]]; }
