@@ -69,6 +69,13 @@ def load_runs(sweep_dirs) -> list[Run]:
     return runs
 
 
+def finished(runs: list[Run]) -> tuple[list[Run], list[Run]]:
+    """``(finished, unfinished)``: a run is finished when its last evaluation is at its budget
+    (``episodes``); a report made while a sweep is still running leaves the others out, and says so."""
+    done = [r for r in runs if len(r.episodes) and int(r.episodes[-1]) == int(r.settings.get("episodes", -1))]
+    return done, [r for r in runs if not any(r is d for d in done)]
+
+
 def time_profile(sweep_dirs) -> dict[str, dict[str, float]]:
     """Seconds per phase (collect, explain, replay, evaluate, and each run's whole time), summed
     over every run's ``timing.json`` under ``sweep_dirs``, per learner; ``runs`` counts them."""

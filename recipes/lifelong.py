@@ -26,7 +26,10 @@ def main(cfg: DictConfig) -> None:
     if (out / "lifelong.md").exists() and not cfg.overwrite:
         raise FileExistsError(f"{out} holds lifelong results already: pass overwrite=true, or a results_dir")
     dirs = [*cfg.fig4_dirs, *cfg.lifelong_dirs, *cfg.model_based_dirs, *cfg.transfer_dirs]
-    runs = [r for r in R.load_runs([d for d in dirs if Path(d).exists()]) if r.learner == "local_quadratic"]
+    runs, unfinished = R.finished(R.load_runs([d for d in dirs if Path(d).exists()]))
+    if unfinished:
+        print(f"left out {len(unfinished)} unfinished runs (their sweep is still running?)")
+    runs = [r for r in runs if r.learner == "local_quadratic"]
     runs = [r for r in runs if not (r.settings.get("task") or {}).get("actuation_noise")]  # the noisy study aside
     names = L.task_names()
     conds = L.conditions(M.group(runs, key=L.key_of(names)), cfg.window, cfg.reps)

@@ -24,7 +24,10 @@ def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
     if (out / "model_based.md").exists() and not cfg.overwrite:
         raise FileExistsError(f"{out} holds model-based results already: pass overwrite=true, or a results_dir")
-    fig4, today = R.load_runs(cfg.fig4_dirs), R.load_runs([*cfg.sweep_dirs, *cfg.noisy_dirs])
+    fig4 = R.load_runs(cfg.fig4_dirs)
+    today, unfinished = R.finished(R.load_runs([d for d in [*cfg.sweep_dirs, *cfg.noisy_dirs] if Path(d).exists()]))
+    if unfinished:
+        print(f"left out {len(unfinished)} unfinished runs (their sweep is still running?)")
     groups = M.group(fig4 + today)
     table = M.rows(groups, cfg.window, cfg.reps)
     errors = {0.0: R.read_theory_errors(Path(cfg.fig3c)), float(cfg.noise): R.read_theory_errors(Path(cfg.noisy_fig3c))}
