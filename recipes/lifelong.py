@@ -34,7 +34,7 @@ def main(cfg: DictConfig) -> None:
     names = L.task_names()
     conds = L.conditions(M.group(runs, key=L.key_of(names)), cfg.window, cfg.reps)
     out.mkdir(parents=True, exist_ok=True)
-    frozen = R.read_theory_errors(Path(cfg.fig3c))
+    frozen = L.read_component_errors(Path(cfg.fig3c))
     lines = ["# Lifelong EBNN: theories refined online, and carried to new tasks", ""]
     lines += _study_a(cfg, conds, frozen, out)
     lines += _study_b(cfg, conds, names, out)
@@ -45,59 +45,67 @@ def main(cfg: DictConfig) -> None:
 
 
 def _study_a(cfg, conds, frozen, out) -> list[str]:
-    theories = list(cfg.weak_theories)
+    theories, episodes = list(cfg.weak_theories), list(cfg.error_episodes)
     ind = conds.get(("local_quadratic", "none", "none", None, L.ORIGINAL))
     lines = [
         "## Study A: weak theories refined online (local quadratic Q, original task, test starts)",
         "",
         "Area under the curve and episodes to 80%: IQM over seeds, rliable stratified-bootstrap 95% intervals.",
-        "The theory's held-out error is state + reward MSE on 10,000 held-out transitions of the task.",
         "",
-        "| method | theory | seeds | area | episodes to 80% | theory error: frozen | after "
-        + " | after ".join(map(str, cfg.error_episodes))
-        + " episodes |",
-        "|---|---|---|---|---|---|" + "---|" * len(cfg.error_episodes),
+        "| method | theory | seeds | area | episodes to 80% |",
+        "|---|---|---|---|---|",
     ]
-    curves, errors = {}, {}
+    curves, errors, error_rows = {}, {}, []
     for size in theories:
-        errors[size] = {"references": {size: frozen[size], cfg.reference_theory: frozen[cfg.reference_theory]}}
+        references = {
+            c: {size: frozen[size][c], cfg.reference_theory: frozen[cfg.reference_theory][c]} for c in L.COMPONENTS
+        }
+        errors[size] = {"references": references}
         for method in ("lob", "dyna"):
             for ref in ("none", "online"):
                 c = conds.get(("local_quadratic", method, ref, size, L.ORIGINAL))
                 if c is None:
                     continue
-                if method == "lob":
-                    curves[("lob", ref, size)] = R.aggregate(c.members, cfg.window, cfg.reps)
-                at = L.theory_error_at(c.members, cfg.error_episodes, cfg.reps) if ref == "online" else {}
-                if method == "lob" and ref == "online":
-                    episodes = sorted({int(e) for m in c.members for e in m.episodes if e > 0})
-                    errors[size]["refined"] = L.theory_error_at(c.members, episodes, cfg.reps)
                 label = f"{'EBNN (LOB*)' if method == 'lob' else 'Dyna'}, {'refined' if ref == 'online' else 'frozen'}"
-                cells = [at[e].fmt(4) if e in at else "-" for e in cfg.error_episodes]
-                lines.append(
-                    f"| {label} | {size} | {len(c.members)} | {c.area} | {_to80(c)} | {frozen[size]:.4f} | "
-                    + " | ".join(cells)
-                    + " |"
-                )
+                lines.append(f"| {label} | {size} | {len(c.members)} | {c.area} | {_to80(c)} |")
+                if ref != "online":
+                    continue
+                if method == "lob":
+                    every = sorted({int(e) for m in c.members for e in m.episodes if e > 0})
+                    errors[size].update({k: L.theory_error_at(c.members, every, cfg.reps, k) for k in L.COMPONENTS})
+                for k in L.COMPONENTS:
+                    at = L.theory_error_at(c.members, episodes, cfg.reps, k)
+                    cells = [at[e].fmt(4) if e in at else "-" for e in episodes]
+                    error_rows.append(f"| {label} | {size} | {k} | {frozen[size][k]:.4f} | " + " | ".join(cells) + " |")
+        c = conds.get(("local_quadratic", "lob", "none", size, L.ORIGINAL))
+        if c is not None:
+            curves[("lob", "none", size)] = R.aggregate(c.members, cfg.window, cfg.reps)
+        c = conds.get(("local_quadratic", "lob", "online", size, L.ORIGINAL))
+        if c is not None:
+            curves[("lob", "online", size)] = R.aggregate(c.members, cfg.window, cfg.reps)
     if ind is not None:
         curves[("none", "none", None)] = R.aggregate(ind.members, cfg.window, cfg.reps)
-        lines.append(
-            f"| inductive | - | {len(ind.members)} | {ind.area} | {_to80(ind)} | - |" + " - |" * len(cfg.error_episodes)
-        )
+        lines.append(f"| inductive | - | {len(ind.members)} | {ind.area} | {_to80(ind)} |")
+    ref = frozen[cfg.reference_theory]
     lines += [
+        "",
+        "The refined theory's held-out errors (mean squared error per next-state entry, and of the reward, on",
+        "10,000 held-out transitions of the task; IQM over the runs) against the frozen theory's, and the",
+        f"frozen {cfg.reference_theory}-example theory's: state {ref['state']:.4f}, reward {ref['reward']:.4f}.",
+        "",
+        "| method | theory | error | frozen | after " + " | after ".join(map(str, episodes)) + " episodes |",
+        "|---|---|---|---|" + "---|" * len(episodes),
+        *error_rows,
         "",
         "Area differences (joint 95% intervals):",
         "",
         "| theory | refined − frozen (EBNN) | refined EBNN − inductive | refined − frozen (Dyna) |",
         "|---|---|---|---|",
     ]
+    pairs = (("lob", "online", "lob", "none"), ("lob", "online", "none", "none"), ("dyna", "online", "dyna", "none"))
     for size in theories:
         cells = []
-        for m1, r1, m2, r2 in (
-            ("lob", "online", "lob", "none"),
-            ("lob", "online", "none", "none"),
-            ("dyna", "online", "dyna", "none"),
-        ):
+        for m1, r1, m2, r2 in pairs:
             a = conds.get(("local_quadratic", m1, r1, size, L.ORIGINAL))
             b = ind if m2 == "none" else conds.get(("local_quadratic", m2, r2, size, L.ORIGINAL))
             if a is None or b is None:

@@ -67,20 +67,36 @@ def conditions(groups: dict[tuple, list], window: int, reps: int) -> dict[tuple,
     return out
 
 
-def theory_error_at(members: list, episodes, reps: int) -> dict[int, R.Estimate]:
-    """The refined theory's held-out error (state + reward MSE on the run's own task) at each of
-    ``episodes``, IQM over the runs with its interval (``metrics.csv``'s theory columns)."""
+COMPONENTS = ("state", "reward")
+
+
+def theory_error_at(members: list, episodes, reps: int, component: str = "state") -> dict[int, R.Estimate]:
+    """The refined theory's held-out ``component`` error (``state``: mean squared error per
+    entry of the next state; ``reward``: of the reward; on the run's own task), at each of
+    ``episodes``: IQM over the runs with its interval (``metrics.csv``'s theory columns)."""
+    if component not in COMPONENTS:
+        raise ValueError(f"component must be one of {COMPONENTS}, got {component!r}")
+    column = f"theory_{component}_error"
     out = {}
     for episode in episodes:
         values = []
         for m in members:
-            rows = _metrics_rows(m)
-            row = next((r for r in rows if int(r["episode"]) == episode), None)
-            if row is not None and row.get("theory_state_error"):
-                values.append(float(row["theory_state_error"]) + float(row["theory_reward_error"]))
+            row = next((r for r in _metrics_rows(m) if int(r["episode"]) == episode), None)
+            if row is not None and row.get(column):
+                values.append(float(row[column]))
         if values:
             out[episode] = R.estimate(R.iqm, values, reps=reps)
     return out
+
+
+def read_component_errors(fig3c_csv: Path) -> dict[int, dict[str, float]]:
+    """``{size: {"state": ..., "reward": ...}}``: the frozen theories' held-out errors (Fig. 3c)."""
+    import csv
+
+    with open(fig3c_csv) as f:
+        return {
+            int(r["examples_per_action"]): {c: float(r[f"{c}_error"]) for c in COMPONENTS} for r in csv.DictReader(f)
+        }
 
 
 def _metrics_rows(run: R.Run) -> list[dict]:
@@ -134,21 +150,24 @@ def plot_lifelong(curves: dict[tuple, R.Curve], errors: dict[tuple, dict], theor
             ax.set_ylabel("success on the test starts (IQM)")
             ax.legend(fontsize=7, loc="lower right")
         ax = axes[1][col]
-        err = errors.get(size, {})
-        if err.get("refined"):
-            eps = sorted(err["refined"])
-            ax.plot(eps, [err["refined"][e].point for e in eps], color="C1", marker="o", ms=3, label="refined (IQM)")
-            ax.fill_between(
-                eps, [err["refined"][e].low for e in eps], [err["refined"][e].high for e in eps], color="C1", alpha=0.2
-            )
-        for name, value in err.get("references", {}).items():
-            ax.axhline(value, ls="--", lw=1, color="0.3" if name == size else "0.6")
-            ax.text(1, value, f" {name}/action, frozen", fontsize=6, va="bottom")
+        for component, color in zip(COMPONENTS, ("C1", "C3")):
+            refined = errors.get(size, {}).get(component, {})
+            if refined:
+                eps = sorted(refined)
+                ax.plot(
+                    eps, [refined[e].point for e in eps], color=color, marker="o", ms=3, label=f"{component}, refined"
+                )
+                ax.fill_between(
+                    eps, [refined[e].low for e in eps], [refined[e].high for e in eps], color=color, alpha=0.2
+                )
+            for name, value in errors.get(size, {}).get("references", {}).get(component, {}).items():
+                ax.axhline(value, ls="--" if name == size else ":", lw=1, color=color)
         ax.set_yscale("log")
         ax.set_xlabel("training episodes")
         ax.grid(alpha=0.3)
         if col == 0:
-            ax.set_ylabel("held-out error (state + reward)")
+            ax.set_ylabel("held-out error (IQM)")
+            ax.legend(fontsize=6, loc="upper right", title="dashed: frozen; dotted: frozen 202", title_fontsize=6)
     fig.tight_layout()
     with atomic_write(path, "wb") as f:
         fig.savefig(f, format="png", dpi=120)

@@ -59,10 +59,12 @@ def group(runs: list[R.Run], key=condition) -> dict[tuple, list[R.Run]]:
         groups.setdefault(key_[:-1], []).append(run)
     for cond, members in groups.items():
         differing = R.settings_that_differ(members)
-        # runs saved before a config group existed have no key for it: its default, "none"
+        # runs saved before a setting existed lack its key and ran as its neutral default does:
+        # a group that is "none" (planner, refinement), or a null (theory.task)
         for group_name in ("planner", "refinement"):
             if flatten_get(members, f"{group_name}.name") <= {"none", None}:
                 differing = [d for d in differing if not d.startswith(f"{group_name}.")]
+        differing = [d for d in differing if flatten_get(members, d.split(":")[0]) != {None}]
         if differing:
             raise ValueError(f"runs of {cond} differ in {'; '.join(differing)}: not one condition")
         if any(not np.array_equal(m.episodes, members[0].episodes) for m in members):
@@ -194,6 +196,10 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
             y = np.array([p[1].point for p in pts])
             err = np.array([[p[1].point - p[1].low for p in pts], [p[1].high - p[1].point for p in pts]])
             ax.errorbar(x, y, yerr=err, color=colors[m], marker="o", ms=4, lw=1.4, capsize=2, label=LABELS[m])
+            if m == "lob":  # which theory each point is
+                sizes = sorted((errors[level][r.theory], r.theory) for r in mine if r.method == m)
+                for (xi, size), yi in zip(sizes, y):
+                    ax.annotate(str(size), (xi, yi), textcoords="offset points", xytext=(2, 5), fontsize=6, color="C0")
         ax.set_xscale("log")
         ax.set_xlabel("theory's held-out error (state + reward MSE)")
         ax.set_ylabel("area under the learning curve (IQM)")

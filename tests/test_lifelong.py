@@ -58,6 +58,9 @@ def test_the_refined_theorys_error_is_read_at_the_asked_episodes(study):
     at = L.theory_error_at(refined.members, [10, 30, 60], reps=100)
     assert at[10].point == pytest.approx(0.05) and at[30].point == pytest.approx(0.0125)
     assert at[60].point == pytest.approx(0.1 * 0.5**6)
+    assert L.theory_error_at(refined.members, [10], reps=100, component="reward")[10].point == 0.0
+    with pytest.raises(ValueError, match="component"):
+        L.theory_error_at(refined.members, [10], reps=100, component="both")
 
 
 def test_transfer_totals_and_their_ratio(study):
