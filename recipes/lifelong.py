@@ -164,13 +164,13 @@ def _study_b(cfg, conds, names, out) -> list[str]:
 
 
 def _cost(dirs) -> list[str]:
-    costs = M.cost_per_episode([d for d in dirs[1:] if Path(d).exists()])  # runs of this code only (not Fig. 4's)
+    costs = M.cost_per_episode([d for d in dirs[1:] if Path(d).exists()], by_refinement=True)  # not Fig. 4's runs
     lines = ["## Cost per training episode (ms, mean over runs; refine: the refit and the re-explanation)", ""]
-    lines += ["| method | runs | refine | replay | evaluate | total |", "|---|---|---|---|---|---|"]
-    for (learner, m, noise), c in sorted(costs.items()):
+    lines += ["| method | refinement | runs | refine | replay | evaluate | total |", "|---|---|---|---|---|---|---|"]
+    for (learner, m, noise, ref), c in sorted(costs.items()):
         if learner == "local_quadratic" and not noise:
             lines.append(
-                f"| {M.LABELS[m]} | {c['runs']} | {c.get('refine', 0):.1f} | {c.get('replay', 0):.1f} | "
+                f"| {M.LABELS[m]} | {ref} | {c['runs']} | {c.get('refine', 0):.1f} | {c.get('replay', 0):.1f} | "
                 f"{c.get('evaluate', 0):.1f} | {c['run']:.1f} |"
             )
     return lines

@@ -119,17 +119,20 @@ def decide(e: R.Estimate) -> str:
     return "better" if e.low > 0 else "worse" if e.high < 0 else "undecided"
 
 
-def cost_per_episode(sweep_dirs) -> dict[tuple, dict[str, float]]:
-    """Milliseconds per training episode, by ``(learner, method)``: every run's ``timing.json``
-    phases and whole time, over the runs' episodes, averaged over runs (only runs made by the
-    code being reported should be in ``sweep_dirs``)."""
+def cost_per_episode(sweep_dirs, by_refinement: bool = False) -> dict[tuple, dict[str, float]]:
+    """Milliseconds per training episode, by ``(learner, method, noise)`` (and the refinement,
+    last, with ``by_refinement``): every run's ``timing.json`` phases and whole time, over the
+    runs' episodes, averaged over runs (only runs made by the code being reported should be in
+    ``sweep_dirs``)."""
     sums: dict[tuple, dict[str, float]] = {}
     for sweep in sweep_dirs:
         for path in sorted(Path(sweep).rglob("timing.json")):
             cfg = yaml.safe_load((path.parent / ".hydra" / "config.yaml").read_text())
             run = R.Run(cfg["learner"]["name"], cfg["weighting"], int(cfg["theory_size"]), int(cfg["seed"]),
                         np.zeros(1), np.zeros(1), cfg)  # fmt: skip
-            acc = sums.setdefault((run.learner, method(run), noise(run)), {"runs": 0})
+            key = (run.learner, method(run), noise(run))
+            key += (cfg.get("refinement", {}).get("name", "none"),) if by_refinement else ()
+            acc = sums.setdefault(key, {"runs": 0})
             acc["runs"] += 1
             for phase, seconds in json.loads(path.read_text()).items():
                 acc[phase] = acc.get(phase, 0.0) + 1e3 * seconds / int(cfg["episodes"])

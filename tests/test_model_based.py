@@ -12,7 +12,8 @@ from recipes import model_based_report as M
 
 
 def write_run(folder, *, planner=None, noise=None, **kwargs):
-    settings = {} if planner is None else {"planner": planner}  # Fig. 4-era runs have no planner key
+    # Fig. 4-era runs have no planner key; today's also save theory.task (null: the run's own task)
+    settings = {} if planner is None else {"planner": planner, "theory": {"task": None}}
     if noise is not None:
         settings["task"] = {"actuation_noise": noise}
     _runs.write_run(folder, settings=settings, **kwargs)
@@ -55,7 +56,8 @@ def test_conditions_split_by_method_theory_and_noise(study):
         ("local_quadratic", "dyna", 8192, 0.0),
         ("local_quadratic", "lob", 8192, 0.2),
     }
-    assert len(groups[("local_quadratic", "none", None, 0.0)]) == 4  # a seed rerun today counts once
+    # a seed rerun today counts once; its saved planner=none and theory.task=null are the old runs' defaults
+    assert len(groups[("local_quadratic", "none", None, 0.0)]) == 4
     assert M.same_runs(fig4, today) == (2, 2)  # and its curves are those of the Fig. 4 runs
 
 
