@@ -3,6 +3,8 @@
     python recipes/train.py [weighting=none] [learner=mlp] [theory_size=5] [episodes=100]
     python recipes/train.py run_dir=outputs/train/X resume=true
     python recipes/train.py weighting=none planner=dyna      # Dyna / planner=lookahead: model-based baselines
+    python recipes/train.py refinement=online theory_size=5  # lifelong: the theory refined from the episodes
+    python recipes/train.py task=goal_sw 'theory.task={}'    # a new task, the original task's theory
 
 Each episode is collected with TorchRL's ``env.rollout`` under ε-greedy exploration, explained
 once as it is written to the replay buffer (E1-E3), and then replayed: value and slope targets

@@ -3,6 +3,7 @@
 #   python recipes/train.py weighting=none                    # the purely inductive learner
 #   python recipes/train.py learner=mlp theory_size=5         # neural Q (Tangent Prop), weakest theory
 #   python recipes/train.py run_dir=outputs/train/X resume=true   # continue from the last checkpoint
+#   python recipes/train.py refinement=online                 # the theory refined online (lifelong EBNN)
 defaults:
   - task: navigation
   - theory: default
