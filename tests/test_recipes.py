@@ -203,14 +203,18 @@ def test_lookahead_of_depth_zero_is_the_plain_recipe(local_run, tmp_path, theory
 
 
 def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(tmp_path, theory_dir):
+    # with the theory refined online too: it refits on the real transitions only, then imagines
     args = ["weighting=none", "planner=dyna", "planner.rollouts=3", "planner.horizon=4", "evaluation.eval_every=2",
-            "evaluation.test_starts=20", "checkpoint_every=2", "logging.rerun=false"]  # fmt: skip
+            "evaluation.test_starts=20", "checkpoint_every=2", "logging.rerun=false", "refinement=online",
+            "refinement.steps=5"]  # fmt: skip
     whole, resumed = tmp_path / "whole", tmp_path / "resumed"
     train(whole, theory_dir, "episodes=6", *args)
     train(resumed, theory_dir, "episodes=4", *args)
     train(resumed, theory_dir, "episodes=6", *args, "resume=true")
     assert without_wall_time(metrics(resumed)) == without_wall_time(metrics(whole))
-    replay = torch.load(whole / "checkpoint.pt", weights_only=False)["replay"]
+    saved = torch.load(whole / "checkpoint.pt", weights_only=False)
+    assert saved["refinement"]["refits"] == 6  # one refit per real episode, none per imagined one
+    replay = saved["replay"]
     imagined, ids = replay["dyna", "imagined"], replay["collector", "traj_ids"]
     assert imagined.any() and (~imagined).any()
     assert (ids[~imagined] % 4 == 0).all() and set(ids[~imagined].unique().tolist()) == {4, 8, 12, 16, 20, 24}
