@@ -55,7 +55,7 @@ def _section(learner: str, claims: R.Claims, gains: dict) -> str:
     for r in claims.rows:
         if r["learner"] != learner:
             continue
-        to50, to80 = (_episodes(r[k], r[f"censored{k[2:]}"]) for k in ("to50", "to80"))
+        to50, to80 = (R.fmt_episodes(r[k], r[f"censored{k[2:]}"]) for k in ("to50", "to80"))
         poi = r["poi"].fmt(2) if "poi" in r else "-"
         cells = (r["weighting"], r["theory_size"], r["seeds"], to50, to80, r["area"], r["final"].fmt(2), poi)
         lines.append("| " + " | ".join(map(str, cells)) + " |")
@@ -74,11 +74,6 @@ def _section(learner: str, claims: R.Claims, gains: dict) -> str:
             f"({worst[1]}, theory {worst[2] or '-'}); median {np.median(list(gains.values())):+.2f}.",
         ]
     return "\n".join(lines)
-
-
-def _episodes(e: R.Estimate, censored: int) -> str:
-    text = f"{e.point:.0f} [{e.low:.0f}, {e.high:.0f}]"
-    return text + (f" ({censored} censored)" if censored else "")
 
 
 def tuning_table(runs: list[R.Run]) -> list[str]:

@@ -72,8 +72,11 @@ def load_runs(sweep_dirs) -> list[Run]:
 def finished(runs: list[Run]) -> tuple[list[Run], list[Run]]:
     """``(finished, unfinished)``: a run is finished when its last evaluation is at its budget
     (``episodes``); a report made while a sweep is still running leaves the others out, and says so."""
-    done = [r for r in runs if len(r.episodes) and int(r.episodes[-1]) == int(r.settings.get("episodes", -1))]
-    return done, [r for r in runs if not any(r is d for d in done)]
+    done, unfinished = [], []
+    for r in runs:
+        whole = len(r.episodes) and int(r.episodes[-1]) == int(r.settings.get("episodes", -1))
+        (done if whole else unfinished).append(r)
+    return done, unfinished
 
 
 def time_profile(sweep_dirs) -> dict[str, dict[str, float]]:
@@ -257,6 +260,12 @@ def scores(members: list[Run], window: int) -> Scores:
         final=np.array([m.success[-window:].mean() for m in members]),
         budget=int(members[0].episodes[-1]),
     )
+
+
+def fmt_episodes(e: Estimate, censored: int) -> str:
+    """``"21 [19, 24]"``, with ``" (n censored)"`` when runs never reached the threshold."""
+    text = f"{e.point:.0f} [{e.low:.0f}, {e.high:.0f}]"
+    return text + (f" ({censored} censored)" if censored else "")
 
 
 def iqm(x) -> float:

@@ -67,7 +67,8 @@ def _study_a(cfg, conds, frozen, out) -> list[str]:
                 if c is None:
                     continue
                 label = f"{'EBNN (LOB*)' if method == 'lob' else 'Dyna'}, {'refined' if ref == 'online' else 'frozen'}"
-                lines.append(f"| {label} | {size} | {len(c.members)} | {c.area} | {_to80(c)} |")
+                to80 = R.fmt_episodes(c.to80, c.scores.censored80)
+                lines.append(f"| {label} | {size} | {len(c.members)} | {c.area} | {to80} |")
                 if ref != "online":
                     continue
                 if method == "lob":
@@ -85,7 +86,9 @@ def _study_a(cfg, conds, frozen, out) -> list[str]:
             curves[("lob", "online", size)] = R.aggregate(c.members, cfg.window, cfg.reps)
     if ind is not None:
         curves[("none", "none", None)] = R.aggregate(ind.members, cfg.window, cfg.reps)
-        lines.append(f"| inductive | - | {len(ind.members)} | {ind.area} | {_to80(ind)} |")
+        lines.append(
+            f"| inductive | - | {len(ind.members)} | {ind.area} | {R.fmt_episodes(ind.to80, ind.scores.censored80)} |"
+        )
     ref = frozen[cfg.reference_theory]
     lines += [
         "",
@@ -141,7 +144,7 @@ def _study_b(cfg, conds, names, out) -> list[str]:
     ]
     ratio = lambda a, b: R.estimate(lambda x, y: R.iqm(x) / R.iqm(y), a.scores.to80, b.scores.to80, reps=cfg.reps)  # noqa: E731
     for task, row in table.items():
-        cells = [_to80(row[m]) if m in row else "-" for m in METHODS.values()]
+        cells = [R.fmt_episodes(row[m].to80, row[m].scores.censored80) if m in row else "-" for m in METHODS.values()]
         ind = row.get("inductive")
         for m in ("EBNN, frozen theory", "EBNN, refined"):
             cells.append(ratio(ind, row[m]).fmt(2) if ind is not None and m in row else "-")
@@ -174,11 +177,6 @@ def _cost(dirs) -> list[str]:
                 f"{c.get('evaluate', 0):.1f} | {c['run']:.1f} |"
             )
     return lines
-
-
-def _to80(c) -> str:
-    text = f"{c.to80.point:.0f} [{c.to80.low:.0f}, {c.to80.high:.0f}]"
-    return text + (f" ({c.scores.censored80} censored)" if c.scores.censored80 else "")
 
 
 if __name__ == "__main__":

@@ -77,13 +77,10 @@ def theory_error_at(members: list, episodes, reps: int, component: str = "state"
     if component not in COMPONENTS:
         raise ValueError(f"component must be one of {COMPONENTS}, got {component!r}")
     column = f"theory_{component}_error"
+    by_run = [{int(r["episode"]): r.get(column) for r in _metrics_rows(m)} for m in members]  # each file read once
     out = {}
     for episode in episodes:
-        values = []
-        for m in members:
-            row = next((r for r in _metrics_rows(m) if int(r["episode"]) == episode), None)
-            if row is not None and row.get(column):
-                values.append(float(row[column]))
+        values = [float(rows[episode]) for rows in by_run if rows.get(episode)]
         if values:
             out[episode] = R.estimate(R.iqm, values, reps=reps)
     return out

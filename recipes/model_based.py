@@ -99,9 +99,7 @@ def _condition_table(learner, level, mine, errors) -> list[str]:
     for r in mine:
         theory = "-" if r.theory is None else str(r.theory)
         err = "-" if r.theory is None else f"{errors[r.theory]:.4f}"
-        to80 = f"{r.to80.point:.0f} [{r.to80.low:.0f}, {r.to80.high:.0f}]" + (
-            f" ({r.censored80} censored)" if r.censored80 else ""
-        )
+        to80 = R.fmt_episodes(r.to80, r.censored80)
         lines.append(f"| {M.LABELS[r.method]} | {theory} | {err} | {r.seeds} | {r.area} | {to80} |")
     return lines
 
