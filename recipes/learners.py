@@ -3,6 +3,8 @@ small interface (``greedy``, ``action_values``, ``value_and_slope``, ``replay``,
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
@@ -88,18 +90,6 @@ class LocalQuadraticLearner:
         self.q.load_state_dict(state["q"])
 
 
-class _WithParams(torch.nn.Module):
-    """``net`` run with the parameters ``params()`` returns (a TensorDict), e.g. a target network's."""
-
-    def __init__(self, net: torch.nn.Module, params):
-        super().__init__()
-        self._net, self._params = [net], params  # a list: not a second registration of net's parameters
-
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        with self._params().to_module(self._net[0]):
-            return self._net[0](observation)
-
-
 class MLPLearner:
     """A neural Q trained with EBNNLoss on ``[slices, T]`` batches from ``SliceSampler``."""
 
@@ -127,16 +117,20 @@ class MLPLearner:
         # flip with each step's noise.
         if c.act_with not in ("online", "target"):
             raise ValueError(f"learner.act_with must be 'online' or 'target', got {c.act_with!r}")
-        params = self.loss.target_value_network_params if c.act_with == "target" else self.loss.value_network_params
-        self._policy_params = params["module", "0", "module"]  # the actor's network: net's own parameters
-        self.greedy = QValueActor(
-            _WithParams(net, lambda: self._policy_params), in_keys=[keys.OBSERVATION], spec=action_spec,
-            action_space="one_hot",
-        )  # fmt: skip
+        self.policy_net = net if c.act_with == "online" else self._target_copy(net)
+        self.greedy = QValueActor(self.policy_net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
+
+    def _target_copy(self, net: torch.nn.Module) -> torch.nn.Module:
+        """``net``'s architecture holding the target parameters themselves (not copies of them):
+        ``SoftUpdate`` and ``load_state_dict`` write those tensors in place, so the copy follows
+        them with no parameter swap per call (the online parameters are ``net``'s own)."""
+        target = copy.deepcopy(net)
+        self.loss.target_value_network_params["module", "0", "module"].to_module(target)  # shares their storage
+        return target.requires_grad_(False)
 
     def action_values(self, observation: torch.Tensor) -> torch.Tensor:
-        with torch.no_grad(), self._policy_params.to_module(self.net):
-            return self.net(observation)
+        with torch.no_grad():
+            return self.policy_net(observation)
 
     def value_and_slope(self, observation, action):
         obs = observation.detach().requires_grad_(True)

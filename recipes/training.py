@@ -114,7 +114,7 @@ def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBas
     ``traj_id`` as their trajectory id, where a collector would write it (``SliceSampler``
     reads it).
     """
-    with set_exploration_type(ExplorationType.RANDOM):
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():  # acting needs no graph
         batch = env.rollout(step_limit, policy, break_when_any_done=True)
     batch["collector", "traj_ids"] = torch.full(batch.shape, traj_id, dtype=torch.long)
     return batch

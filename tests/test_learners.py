@@ -103,5 +103,20 @@ def test_the_neural_policy_reads_the_network_it_is_told_to(act_with):
         assert (chosen - online).abs().max() > 1e-3
     td = env.reset()
     torch.testing.assert_close(learner.greedy(td)["action_value"], learner.action_values(td["observation"]))
-    # the policy's parameters are the loss's own: one copy, trained by the optimiser
-    assert sum(p.numel() for p in learner.greedy.parameters()) == 0
+    # the policy's tensors are the loss's own, not copies: trained by the optimiser (online) or
+    # written in place by SoftUpdate and load_state_dict (target)
+    policy = list(learner.greedy.parameters())
+    if act_with == "online":
+        assert {id(p) for p in policy} <= {id(p) for p in learner.loss.parameters()}
+    else:
+        target = {p.data_ptr() for p in learner.loss.target_value_network_params.values(True, True)}
+        assert policy and all(p.data_ptr() in target and not p.requires_grad for p in policy)
+        with torch.no_grad():
+            for p in learner.net.parameters():
+                p.add_(0.5)
+        before = learner.action_values(obs)
+        learner.updater.step()  # the target moves toward the online network
+        assert (learner.action_values(obs) - before).abs().max() > 1e-3
+        other = MLPLearner(cfg, env.action_spec)
+        learner.load_state_dict(other.state_dict())
+        torch.testing.assert_close(learner.action_values(obs), other.action_values(obs))
