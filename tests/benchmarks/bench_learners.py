@@ -18,9 +18,12 @@ from ebnn_rl.instance_q import LocalQuadraticQ
 from ebnn_rl.objectives import EBNNLoss
 
 
+TARGETS = {10_000: 50_000, 50_000: 20_000}  # the speed issue's queries/s per instances per action
+
+
 def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
     print(f"LocalQuadraticQ, {n_queries} queries, values and gradients for all 5 actions (l = 3, k = 9)")
-    head = ("KD-tree q/s", "brute q/s", "KD / brute", "fits alone q/s")
+    head = ("KD-tree q/s", "brute q/s", "KD / brute", "fits alone q/s", "KD / target")
     print(f"{'instances/action':>17s}" + "".join(f"{h:>16s}" for h in head))
     queries = torch.rand(n_queries, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
     for size in sizes:
@@ -36,7 +39,8 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
         )
         fits = timed(lambda q=q, nb=neighbours: q._fit_all(queries, nb), repeats)
         rates = (f"{n_queries / kd:,.0f}", f"{n_queries / brute:,.0f}")
-        cells = (*rates, f"{brute / kd:.2f}x", f"{n_queries / fits:,.0f}")
+        target = f"{n_queries / kd / TARGETS[size]:.2f}x of {TARGETS[size]:,}" if size in TARGETS else "-"
+        cells = (*rates, f"{brute / kd:.2f}x", f"{n_queries / fits:,.0f}", target)
         print(f"{size:17,d}" + "".join(f"{c:>16s}" for c in cells))
         build = timed(lambda q=q: (setattr(q, "_trees", None), q._index()), repeats)
         print(f"{'':17s} index rebuild after a change of the memory: {1e3 * build:.1f} ms")
