@@ -17,7 +17,6 @@ from ebnn_rl.estimators import PrecomputedTargets
 from ebnn_rl.instance_q import LocalQuadraticQ
 from ebnn_rl.objectives import EBNNLoss
 
-
 TARGETS = {10_000: 50_000, 50_000: 20_000}  # the speed issue's queries/s per instances per action
 
 
