@@ -107,7 +107,7 @@ def test_the_neural_policy_reads_the_network_it_is_told_to(act_with):
     # written in place by SoftUpdate and load_state_dict (target)
     policy = list(learner.greedy.parameters())
     if act_with == "online":
-        assert {id(p) for p in policy} <= {id(p) for p in learner.loss.parameters()}
+        assert policy and {id(p) for p in policy} <= {id(p) for p in learner.loss.parameters()}
     else:
         target = {p.data_ptr() for p in learner.loss.target_value_network_params.values(True, True)}
         assert policy and all(p.data_ptr() in target and not p.requires_grad for p in policy)
