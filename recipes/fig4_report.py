@@ -79,6 +79,15 @@ def finished(runs: list[Run]) -> tuple[list[Run], list[Run]]:
     return done, unfinished
 
 
+def load_finished(sweep_dirs) -> list[Run]:
+    """The finished runs (:func:`finished`) under those of ``sweep_dirs`` that exist, saying how
+    many unfinished ones were left out."""
+    runs, unfinished = finished(load_runs([d for d in sweep_dirs if Path(d).exists()]))
+    if unfinished:
+        print(f"left out {len(unfinished)} unfinished runs (their sweep is still running?)")
+    return runs
+
+
 def time_profile(sweep_dirs) -> dict[str, dict[str, float]]:
     """Seconds per phase (collect, explain, replay, evaluate, and each run's whole time), summed
     over every run's ``timing.json`` under ``sweep_dirs``, per learner; ``runs`` counts them."""
@@ -451,9 +460,12 @@ def write_curves_csv(runs: list[Run], path: Path) -> None:
                 writer.writerow([r.learner, r.weighting, r.theory_size, r.seed, int(e), float(s)])
 
 
-def read_theory_errors(fig3c_csv: Path) -> dict[int, float]:
-    """Held-out error of each theory, state + reward (``fig3c.csv``)."""
+def read_theory_errors(fig3c_csv: Path, by_component: bool = False) -> dict[int, float] | dict[int, dict]:
+    """Held-out error of each theory (``fig3c.csv``): state + reward, or with ``by_component``
+    ``{"state": ..., "reward": ...}``."""
     with open(fig3c_csv) as f:
-        return {
-            int(r["examples_per_action"]): float(r["state_error"]) + float(r["reward_error"]) for r in csv.DictReader(f)
+        errors = {
+            int(r["examples_per_action"]): {c: float(r[f"{c}_error"]) for c in ("state", "reward")}
+            for r in csv.DictReader(f)
         }
+    return errors if by_component else {size: e["state"] + e["reward"] for size, e in errors.items()}

@@ -26,15 +26,12 @@ def main(cfg: DictConfig) -> None:
     if (out / "lifelong.md").exists() and not cfg.overwrite:
         raise FileExistsError(f"{out} holds lifelong results already: pass overwrite=true, or a results_dir")
     dirs = [*cfg.fig4_dirs, *cfg.lifelong_dirs, *cfg.model_based_dirs, *cfg.transfer_dirs]
-    runs, unfinished = R.finished(R.load_runs([d for d in dirs if Path(d).exists()]))
-    if unfinished:
-        print(f"left out {len(unfinished)} unfinished runs (their sweep is still running?)")
-    runs = [r for r in runs if r.learner == "local_quadratic"]
+    runs = [r for r in R.load_finished(dirs) if r.learner == "local_quadratic"]
     runs = [r for r in runs if not (r.settings.get("task") or {}).get("actuation_noise")]  # the noisy study aside
     names = L.task_names()
     conds = L.conditions(M.group(runs, key=L.key_of(names)), cfg.window, cfg.reps)
     out.mkdir(parents=True, exist_ok=True)
-    frozen = L.read_component_errors(Path(cfg.fig3c))
+    frozen = R.read_theory_errors(Path(cfg.fig3c), by_component=True)
     lines = ["# Lifelong EBNN: theories refined online, and carried to new tasks", ""]
     lines += _study_a(cfg, conds, frozen, out)
     lines += _study_b(cfg, conds, names, out)
@@ -69,6 +66,8 @@ def _study_a(cfg, conds, frozen, out) -> list[str]:
                 label = f"{'EBNN (LOB*)' if method == 'lob' else 'Dyna'}, {'refined' if ref == 'online' else 'frozen'}"
                 to80 = R.fmt_episodes(c.to80, c.scores.censored80)
                 lines.append(f"| {label} | {size} | {len(c.members)} | {c.area} | {to80} |")
+                if method == "lob":  # the curves drawn: EBNN frozen and refined
+                    curves[("lob", ref, size)] = R.aggregate(c.members, cfg.window, cfg.reps)
                 if ref != "online":
                     continue
                 if method == "lob":
@@ -78,12 +77,6 @@ def _study_a(cfg, conds, frozen, out) -> list[str]:
                     at = L.theory_error_at(c.members, episodes, cfg.reps, k)
                     cells = [at[e].fmt(4) if e in at else "-" for e in episodes]
                     error_rows.append(f"| {label} | {size} | {k} | {frozen[size][k]:.4f} | " + " | ".join(cells) + " |")
-        c = conds.get(("local_quadratic", "lob", "none", size, L.ORIGINAL))
-        if c is not None:
-            curves[("lob", "none", size)] = R.aggregate(c.members, cfg.window, cfg.reps)
-        c = conds.get(("local_quadratic", "lob", "online", size, L.ORIGINAL))
-        if c is not None:
-            curves[("lob", "online", size)] = R.aggregate(c.members, cfg.window, cfg.reps)
     if ind is not None:
         curves[("none", "none", None)] = R.aggregate(ind.members, cfg.window, cfg.reps)
         lines.append(

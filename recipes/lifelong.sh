@@ -21,7 +21,7 @@ if step refine; then
   train +sweep=lifelong_frozen hydra.sweep.dir="$out/lifelong"
 fi
 if step dyna; then
-  dyna=$(python recipes/tuned.py "$out/tune_dyna")
+  dyna=$(kept "$out/tune_dyna")
   clock "study A with Dyna ($dyna)"
   # shellcheck disable=SC2086  # the kept settings are several overrides
   train +sweep=lifelong_dyna $dyna hydra.sweep.dir="$out/lifelong"

@@ -86,16 +86,6 @@ def theory_error_at(members: list, episodes, reps: int, component: str = "state"
     return out
 
 
-def read_component_errors(fig3c_csv: Path) -> dict[int, dict[str, float]]:
-    """``{size: {"state": ..., "reward": ...}}``: the frozen theories' held-out errors (Fig. 3c)."""
-    import csv
-
-    with open(fig3c_csv) as f:
-        return {
-            int(r["examples_per_action"]): {c: float(r[f"{c}_error"]) for c in COMPONENTS} for r in csv.DictReader(f)
-        }
-
-
 def _metrics_rows(run: R.Run) -> list[dict]:
     import csv
 

@@ -25,9 +25,7 @@ def main(cfg: DictConfig) -> None:
     if (out / "model_based.md").exists() and not cfg.overwrite:
         raise FileExistsError(f"{out} holds model-based results already: pass overwrite=true, or a results_dir")
     fig4 = R.load_runs(cfg.fig4_dirs)
-    today, unfinished = R.finished(R.load_runs([d for d in [*cfg.sweep_dirs, *cfg.noisy_dirs] if Path(d).exists()]))
-    if unfinished:
-        print(f"left out {len(unfinished)} unfinished runs (their sweep is still running?)")
+    today = R.load_finished([*cfg.sweep_dirs, *cfg.noisy_dirs])
     groups = M.group(fig4 + today)
     table = M.rows(groups, cfg.window, cfg.reps)
     errors = {0.0: R.read_theory_errors(Path(cfg.fig3c)), float(cfg.noise): R.read_theory_errors(Path(cfg.noisy_fig3c))}
