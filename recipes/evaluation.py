@@ -9,15 +9,21 @@ from envs import navigation
 
 
 class Evaluator:
-    """Success rate of the greedy policy from a fixed set of start poses (batched over starts)."""
+    """Success rate of the greedy policy from a fixed set of start poses (batched over starts).
 
-    def __init__(self, task: dict, starts: np.ndarray):
-        self.starts = starts
-        self.envs = [navigation.reach(**task) for _ in starts]
+    On a noisy task (``actuation_noise``, ``observation_noise``) start ``i`` draws its noise from
+    ``RandomState(seed + i)``, reseeded at every evaluation: the same policy always gets the same
+    score, and successive evaluations see the same noise (common random numbers)."""
+
+    def __init__(self, task: dict, starts: np.ndarray, seed: int = 0):
+        self.starts, self.seed = starts, int(seed)
+        self.envs = [navigation.reach(**task, random=self.seed + i) for i in range(len(starts))]
         self.step_limit = navigation.task_config(**task)["step_limit"]
 
     def success_rate(self, action_values) -> float:
-        obs = np.stack([self._reset(env, pose) for env, pose in zip(self.envs, self.starts)])
+        obs = np.stack(
+            [self._reset(env, pose, self.seed + i) for i, (env, pose) in enumerate(zip(self.envs, self.starts))]
+        )
         alive = np.ones(len(self.envs), dtype=bool)
         success = np.zeros(len(self.envs), dtype=bool)
         for _ in range(self.step_limit):
@@ -34,6 +40,7 @@ class Evaluator:
         return float(success.mean())
 
     @staticmethod
-    def _reset(env, pose) -> np.ndarray:
+    def _reset(env, pose, seed: int) -> np.ndarray:
+        env.task.random.seed(seed)  # the noise stream starts afresh with every evaluation
         env.task.set_start_pose(pose)
         return env.reset().observation["observation"]
