@@ -70,7 +70,11 @@ def _check_unit_interval(**values) -> None:
         v = torch.as_tensor(value)
         if not checks_value(v):
             continue
-        if not torch.isfinite(v).all() or (v < 0).any() or (v > 1).any():
+        if v.numel() == 1:  # a scalar is compared on the host: one read instead of four ops
+            inside = 0 <= v.item() <= 1  # False for NaN
+        else:
+            inside = bool(torch.isfinite(v).all() and (v >= 0).all() and (v <= 1).all())
+        if not inside:
             raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
 
 
@@ -193,7 +197,7 @@ def td_lambda_value_estimate(
     _check_finite(next_state_value=next_state_value, reward=reward)
     if next_state_value.shape[time_dim] == 0:  # no steps: no targets (TorchRL's return needs one)
         return torch.empty_like(next_state_value)
-    layout = _EpisodeLayout(done.movedim(time_dim, 0)[..., 0])
+    layout = _layout(done.movedim(time_dim, 0)[..., 0])
     value, rew, cut, term = (layout.pad(t.movedim(time_dim, 0)) for t in (next_state_value, reward, done, terminated))
     cut = cut.bool() | layout.last_step  # each episode ends in a cut (the data's end too)
     padded = td_lambda_return_estimate(gamma, lmbda, value, rew, cut, term.bool(), time_dim=0)
@@ -243,21 +247,49 @@ def td_lambda_slope_estimate(
     jac_time_dim = time_dim - 1 if time_dim < 0 else time_dim
     if reward_grad.shape[time_dim] == 0:  # no steps: no targets
         return torch.empty_like(reward_grad)
-    layout = _EpisodeLayout(done.movedim(time_dim, 0)[..., 0])
+    layout = _layout(done.movedim(time_dim, 0)[..., 0])
     g = layout.pad(next_state_value_grad.movedim(time_dim, 0))
     rho = layout.pad(reward_grad.movedim(time_dim, 0))
     jac = layout.pad(model_jacobian.movedim(jac_time_dim, 0))
-    cut = layout.pad(done.movedim(time_dim, 0)).bool()
-    live = (~layout.pad(terminated.movedim(time_dim, 0)).bool()).to(g.dtype)
-    out = torch.empty_like(rho)
+    cut = layout.pad(done.movedim(time_dim, 0)).bool() | layout.last_step  # each episode's last step is a cut
+    bootstrap = g * (~layout.pad(terminated.movedim(time_dim, 0)).bool()).to(g.dtype)  # g_{t+1}; 0 after an ending
+    fresh = (1 - lmbda) * bootstrap  # what needs no recursion, for every step at once
+    out = []
     carry = torch.zeros_like(g[0])
-    last = layout.last_step  # [L, E, 1]: each episode's own last step is a cut (the data's end too)
     for t in reversed(range(rho.shape[0])):
-        bootstrap = g[t] * live[t]  # g_{t+1}, zero after a true ending
-        carry = torch.where(cut[t] | last[t], bootstrap, carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
-        row = gamma * ((1 - lmbda) * bootstrap + lmbda * carry)
-        carry = out[t] = rho[t] + torch.einsum("...i,...ij->...j", row, jac[t])
-    return layout.unpad(out).movedim(0, time_dim)
+        carry = torch.where(cut[t], bootstrap[t], carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
+        row = gamma * (fresh[t] + lmbda * carry)
+        carry = rho[t] + (row.unsqueeze(-2) @ jac[t]).squeeze(-2)  # row vector times J_t
+        out.append(carry)
+    return layout.unpad(torch.stack(out[::-1])).movedim(0, time_dim)
+
+
+_SHORT_DATA = 16  # steps up to which a loop over every step costs less than laying the episodes out
+
+
+def _layout(cut: torch.Tensor) -> _EpisodeLayout | _Rows:
+    """The time-first layout a reverse recursion loops over, for ``cut [T, *B]``: episode by
+    episode for long data (replay's stored episodes), the data's own rows for short data
+    (``[slices, T]`` batches). Either gives exactly the step-by-step recursion."""
+    return _Rows(cut) if cut.shape[0] <= _SHORT_DATA else _EpisodeLayout(cut)
+
+
+class _Rows:
+    """Time-first data ``[T, *B, *F]`` as ``[T, E, *F]``, ``E = prod(B)`` rows looped over every
+    step; each row's last step ends it (the same interface as :class:`_EpisodeLayout`)."""
+
+    def __init__(self, cut: torch.Tensor):
+        self.shape = cut.shape  # [T, *B]
+        steps = torch.arange(cut.shape[0], device=cut.device)
+        self.last_step = (steps == cut.shape[0] - 1)[:, None, None]  # [T, 1, 1]
+
+    def pad(self, x: torch.Tensor) -> torch.Tensor:
+        """``[T, *B, *F]`` -> ``[T, E, *F]``."""
+        return x.reshape(self.shape[0], -1, *x.shape[len(self.shape) :])
+
+    def unpad(self, x: torch.Tensor) -> torch.Tensor:
+        """``[T, E, *F]`` -> ``[T, *B, *F]``."""
+        return x.reshape(*self.shape, *x.shape[2:])
 
 
 class _EpisodeLayout:

@@ -310,7 +310,9 @@ class LocalQuadraticQ(nn.Module):
         """
         d, near = self.obs_dim, self.neighbours
         valid = neighbours >= 0  # [N, A, k]
-        instances = self._packed()[neighbours.clamp_min(0)]  # one gather: [N, A, k, 2d + 2]
+        table = self._packed()
+        rows = table.index_select(0, neighbours.clamp_min(0).reshape(-1))  # one gather (index_select: 3x [] indexing)
+        instances = rows.view(*neighbours.shape, table.shape[-1])  # [N, A, k, 2d + 2]
         states, y, slopes, weights = instances.split([d, 1, d, 1], dim=-1)
         delta = states - query[:, None, None, :]
         delta = (torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale).double()  # [N,A,k,d]

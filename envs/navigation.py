@@ -77,14 +77,16 @@ class Arena:
         gap = _box_distance(np.asarray(self.goal), self.obstacle, self.obstacle_size)
         if gap < self.goal_radius + self.agent_radius:
             raise ValueError(f"goal {self.goal} (radius {self.goal_radius}) is inside or touching the obstacle")
+        object.__setattr__(self, "_centres", np.array([self.goal, self.obstacle]))  # built once, not per step
 
     def local_view(self, pose) -> np.ndarray:
         """Pose ``[..., 3]`` -> local view ``[..., 4]`` = (d_goal, θ_goal, d_obstacle, θ_obstacle)."""
         pose = np.asarray(pose, dtype=np.float64)
-        delta = np.array([self.goal, self.obstacle]) - pose[..., None, :2]  # [..., 2 centres, xy]
-        distance = np.hypot(delta[..., 0], delta[..., 1])
-        bearing = wrap_angle(np.arctan2(delta[..., 1], delta[..., 0]) - pose[..., 2:3])
-        return np.stack([distance, bearing], axis=-1).reshape(*pose.shape[:-1], 4)
+        delta = self._centres - pose[..., None, :2]  # [..., 2 centres, xy]
+        view = np.empty(delta.shape)  # [..., 2 centres, (distance, bearing)]
+        view[..., 0] = np.hypot(delta[..., 0], delta[..., 1])
+        view[..., 1] = wrap_angle(np.arctan2(delta[..., 1], delta[..., 0]) - pose[..., 2:3])
+        return view.reshape(*pose.shape[:-1], 4)
 
     def pose_from_local_view(self, observation) -> np.ndarray:
         """Local view ``[..., 4]`` -> pose ``[..., 3]``, the inverse of :meth:`local_view`.
@@ -251,7 +253,8 @@ class Physics(mujoco.Physics):
         with self.check_invalid_state():
             for _ in range(nstep):
                 mj.mj_step(model, data)
-                self._record_contact(data)
+                if data.ncon and self._touched is None:  # inline: a call per sub-step costs more than the test
+                    self._record_contact(data)
             mj.mj_forward(model, data)  # contacts of the final state
             self._record_contact(data)
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import json
+
 import numpy as np
 import torch
 
@@ -13,11 +16,15 @@ class Evaluator:
 
     On a noisy task (``actuation_noise``, ``observation_noise``) start ``i`` draws its noise from
     ``RandomState(seed + i)``, reseeded at every evaluation: the same policy always gets the same
-    score, and successive evaluations see the same noise (common random numbers)."""
+    score, and successive evaluations see the same noise (common random numbers).
+
+    Evaluators of the same task in one process share their envs (building 100 dm_control envs
+    costs about a second, once per process rather than once per run of a sweep): every
+    evaluation resets and reseeds each env before its first step, so nothing carries over."""
 
     def __init__(self, task: dict, starts: np.ndarray, seed: int = 0):
         self.starts, self.seed = starts, int(seed)
-        self.envs = [navigation.reach(**task, random=self.seed + i) for i in range(len(starts))]
+        self.envs = _envs(json.dumps(task, sort_keys=True), len(starts))
         self.step_limit = navigation.task_config(**task)["step_limit"]
 
     def success_rate(self, action_values) -> float:
@@ -44,3 +51,9 @@ class Evaluator:
         env.task.random.seed(seed)  # the noise stream starts afresh with every evaluation
         env.task.set_start_pose(pose)
         return env.reset().observation["observation"]
+
+
+@functools.lru_cache(maxsize=4)
+def _envs(task: str, n: int) -> tuple:
+    """``n`` envs of the task ``task`` (its JSON), built once per process."""
+    return tuple(navigation.reach(**json.loads(task)) for _ in range(n))

@@ -34,3 +34,13 @@ def test_the_seed_only_matters_where_there_is_noise():
         np.stack([e._reset(env, p, e.seed + i) for i, (env, p) in enumerate(zip(e.envs, e.starts))]) for e in (ev0, ev7)
     ]
     assert not np.array_equal(obs[0], obs[1])  # other seeds, other observation noise
+
+
+def test_evaluators_of_one_task_share_envs_and_leave_no_trace_in_each_other():
+    noisy = {"actuation_noise": 0.3, "observation_noise": 0.05}
+    test, validation = (Evaluator(noisy, navigation.start_poses(30, 0, split=s)) for s in ("test", "validation"))
+    assert test.envs is validation.envs  # built once per process
+    first = test.success_rate(policy)
+    validation.success_rate(policy)
+    assert test.success_rate(policy) == first
+    assert Evaluator({}, navigation.test_starts(30, 0)).envs is not test.envs  # another task, other envs

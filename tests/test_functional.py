@@ -225,11 +225,15 @@ def _slope_step_by_step(gamma, lmbda, g, rho, jac, done, terminated):
     return out
 
 
-@pytest.mark.parametrize("shape", [(300,), (6, 40)])
+@pytest.mark.parametrize("shape", [(300,), (6, 40), (16, 8), (12,)])
 def test_episode_by_episode_layout_equals_the_step_by_step_recursion(shape):
     """Replay's data: many episodes of mixed lengths back to back in one ``[T]`` sequence, or
     ``[B, T]`` rows that end mid-episode; the recursions loop over the longest episode only and
-    give exactly what a loop over every step gives (TorchRL's own loop for the values)."""
+    give exactly what a loop over every step gives (TorchRL's own loop for the values). Short
+    data (``[slices, T]`` batches) loops over its own rows, with the same result."""
+    T = shape[-1]
+    expected_layout = F._Rows if T <= F._SHORT_DATA else F._EpisodeLayout
+    assert isinstance(F._layout(torch.zeros(T, 1, dtype=torch.bool)), expected_layout)
     gen = torch.Generator().manual_seed(0)
     d = 4
     done = torch.rand(*shape, 1, generator=gen) < 0.1
@@ -290,6 +294,9 @@ def test_bad_input_errors():
         F.td_lambda_slope_estimate(1.5, 0.5, g, rho, jac, done, done)
     with pytest.raises(ValueError, match="lmbda"):
         F.td_lambda_slope_estimate(0.5, -0.1, g, rho, jac, done, done)
+    for gamma in (float("nan"), torch.tensor(1.5), torch.tensor([0.5, float("inf")])):  # floats and tensors alike
+        with pytest.raises(ValueError, match="gamma"):
+            F.td_lambda_slope_estimate(gamma, 0.5, g, rho, jac, done, done)
     with pytest.raises(ValueError, match="model_jacobian"):
         F.td_lambda_slope_estimate(0.5, 0.5, g, rho, jac[..., :1], done, done)
     with pytest.raises(ValueError, match="reward_grad"):
