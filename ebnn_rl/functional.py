@@ -285,7 +285,7 @@ class _Rows:
 
     def pad(self, x: torch.Tensor) -> torch.Tensor:
         """``[T, *B, *F]`` -> ``[T, E, *F]``."""
-        return x.reshape(self.shape[0], -1, *x.shape[len(self.shape) :])
+        return x.reshape(self.shape[0], math.prod(self.shape[1:]), *x.shape[len(self.shape) :])
 
     def unpad(self, x: torch.Tensor) -> torch.Tensor:
         """``[T, E, *F]`` -> ``[T, *B, *F]``."""

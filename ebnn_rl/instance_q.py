@@ -311,7 +311,7 @@ class LocalQuadraticQ(nn.Module):
         d, near = self.obs_dim, self.neighbours
         valid = neighbours >= 0  # [N, A, k]
         table = self._packed()
-        rows = table.index_select(0, neighbours.clamp_min(0).reshape(-1))  # one gather (index_select: 3x [] indexing)
+        rows = table.index_select(0, neighbours.clamp_min(0).reshape(-1))  # one gather, ~3x faster than []
         instances = rows.view(*neighbours.shape, table.shape[-1])  # [N, A, k, 2d + 2]
         states, y, slopes, weights = instances.split([d, 1, d, 1], dim=-1)
         delta = states - query[:, None, None, :]

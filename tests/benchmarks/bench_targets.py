@@ -9,6 +9,10 @@ episode) and runs TorchRL's ``td_lambda_return_estimate`` and the slope recursio
 steps; before, both looped over all ``T``. TorchRL's ``vec_td_lambda_return_estimate`` (values
 only, a truncated geometric convolution) is the library's vectorised alternative; its values
 agree to float rounding, ours are bitwise those of the step-by-step loop.
+
+The neural learner's ``[slices, T]`` batches (16 x 8, as ``SliceSampler`` pads them: ``done``
+repeated after an episode's end) are short: they loop over their own rows; the episode layout
+forced on them and the every-step loop are printed beside it.
 """
 
 from __future__ import annotations
@@ -67,6 +71,48 @@ def torchrl_vectorised(ep):
     return vec_td_lambda_return_estimate(GAMMA, LMBDA, ep["V"], ep["R"], ep["done"], ep["terminated"])
 
 
+def sampled_batch(gen: torch.Generator, slices: int = 16, T: int = 8) -> dict:
+    """A ``[slices, T]`` batch: about a third of the slices reach their episode's end and are padded."""
+    ends = torch.where(torch.rand(slices, generator=gen) < 0.35, torch.randint(0, T, (slices,), generator=gen), T)
+    done = (torch.arange(T) >= ends[:, None])[..., None]  # [slices, T, 1]
+    return {
+        "V": torch.randn(slices, T, 1, generator=gen),
+        "R": torch.randn(slices, T, 1, generator=gen),
+        "g": torch.randn(slices, T, D, generator=gen),
+        "rho": torch.randn(slices, T, D, generator=gen),
+        "jac": torch.randn(slices, T, D, D, generator=gen) * 0.5,
+        "done": done,
+        "terminated": done & (torch.rand(slices, T, 1, generator=gen) < 0.5),
+    }
+
+
+def every_step_batch(ep):
+    """The every-step loop on ``[B, T]`` data: TorchRL's return for the values, E5 time first."""
+    value = td_lambda_return_estimate(GAMMA, LMBDA, ep["V"], ep["R"], ep["done"], ep["terminated"])
+    first = [ep[k].transpose(0, 1) for k in ("g", "rho", "jac", "done", "terminated")]
+    return value, step_by_step_slope(*first).transpose(0, 1)
+
+
+def episode_layout_forced(ep):
+    short, F._SHORT_DATA = F._SHORT_DATA, 0
+    try:
+        return episode_layout(ep)
+    finally:
+        F._SHORT_DATA = short
+
+
+def bench_batch(gen: torch.Generator, repeats: int) -> None:
+    ep = sampled_batch(gen)
+    results = [episode_layout(ep), episode_layout_forced(ep), every_step_batch(ep)]
+    same = all(torch.equal(a, b) for other in results[1:] for a, b in zip(results[0], other))
+    rows, forced, loop = (
+        timed(lambda f=f: f(ep), repeats) for f in (episode_layout, episode_layout_forced, every_step_batch)
+    )
+    print(f"\nA [16, 8] sampled batch (the neural learner's), ms: own rows {1e3 * rows:.3f}, "
+          f"episode layout forced {1e3 * forced:.3f} ({forced / rows:.2f}x), every step {1e3 * loop:.3f} "
+          f"({loop / rows:.2f}x)" + ("" if same else "   (NOT bitwise equal!)"))  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", default="30,120,500")
@@ -92,6 +138,7 @@ def main() -> None:
             f"{1e3 * vec:.2f}",
         )
         print(f"{n:16,d}" + "".join(f"{c:>22s}" for c in cells) + ("" if same else "   (NOT bitwise equal!)"))
+    bench_batch(gen, max(args.repeats, 200))
 
 
 if __name__ == "__main__":
