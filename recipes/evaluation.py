@@ -24,8 +24,9 @@ class Evaluator:
 
     def __init__(self, task: dict, starts: np.ndarray, seed: int = 0):
         self.starts, self.seed = starts, int(seed)
-        self.envs = _envs(json.dumps(task, sort_keys=True), len(starts))
-        self.step_limit = navigation.task_config(**task)["step_limit"]
+        config = navigation.task_config(**task)  # the task's identity: equal tasks share envs however written
+        self.envs = _envs(json.dumps(config), len(starts))
+        self.step_limit = config["step_limit"]
 
     def success_rate(self, action_values) -> float:
         obs = np.stack(
@@ -55,5 +56,6 @@ class Evaluator:
 
 @functools.lru_cache(maxsize=4)
 def _envs(task: str, n: int) -> tuple:
-    """``n`` envs of the task ``task`` (its JSON), built once per process."""
+    """``n`` envs of the task whose :func:`~envs.navigation.task_config` is ``task`` (as JSON),
+    built once per process."""
     return tuple(navigation.reach(**json.loads(task)) for _ in range(n))

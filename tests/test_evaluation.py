@@ -40,6 +40,7 @@ def test_evaluators_of_one_task_share_envs_and_leave_no_trace_in_each_other():
     noisy = {"actuation_noise": 0.3, "observation_noise": 0.05}
     test, validation = (Evaluator(noisy, navigation.start_poses(30, 0, split=s)) for s in ("test", "validation"))
     assert test.envs is validation.envs  # built once per process
+    assert Evaluator({**noisy, "step_limit": 50}, navigation.test_starts(30, 0)).envs is test.envs  # defaults spelt out
     first = test.success_rate(policy)
     validation.success_rate(policy)
     assert test.success_rate(policy) == first
