@@ -245,30 +245,28 @@ class LocalQuadraticQ(nn.Module):
         return self._table[1]
 
     def _index(self) -> list:
-        """Per action: the instances' positions in memory and a KD-tree of their coordinates
-        (``scipy.spatial.cKDTree``), built when first needed after the memory changed."""
+        """Per action, a :class:`_ActionIndex` over its instances (``None`` for an action with
+        none), built when first needed after the memory changed."""
         if self._trees is None:
-            coords, actions = self._search_coordinates(self.states), self.actions.cpu().numpy()
+            coords, actions, box = self._search_coordinates(self.states), self.actions.cpu().numpy(), self._boxsize()
             self._trees = []
             for a in range(self.num_actions):
                 idx = np.flatnonzero(actions == a)
-                tree = cKDTree(coords[idx], boxsize=self._boxsize()) if len(idx) else None
-                self._trees.append((idx, tree))
+                self._trees.append(_ActionIndex(idx, coords[idx], box) if len(idx) else None)
         return self._trees
 
-    def _neighbours(self, coords: np.ndarray) -> torch.Tensor:
+    def _neighbours(self, coords: np.ndarray, periodic: bool = False) -> torch.Tensor:
         """The ``k = inductive_neighbours`` nearest instances of every action to the queries at
         :meth:`_search_coordinates` ``coords [N, d]``, nearest first, as memory positions
-        ``[N, A, k]`` (-1 where an action has fewer than ``k``); exact."""
+        ``[N, A, k]`` (-1 where an action has fewer than ``k``); exact. ``periodic`` asks
+        ``cKDTree``'s periodic search for every query (the reference the benchmark times)."""
         k = self.inductive_neighbours
         out = np.full((len(coords), self.num_actions, k), -1, dtype=np.int64)
         workers = max(1, torch.get_num_threads()) if len(coords) >= 512 else 1  # threads only pay off for many queries
-        for a, (idx, tree) in enumerate(self._index()):  # a loop over the A actions only
-            if tree is None:
-                continue
-            kk = min(k, len(idx))
-            _, nearest = tree.query(coords, k=kk, workers=workers)
-            out[:, a, :kk] = idx[nearest.reshape(len(coords), kk)]
+        for a, index in enumerate(self._index()):  # a loop over the A actions only
+            if index is not None:
+                kk = min(k, len(index.positions))
+                out[:, a, :kk] = index.query(coords, kk, workers, periodic)
         return torch.from_numpy(out).to(self.states.device)
 
     def _brute_force_neighbours(self, query: torch.Tensor) -> torch.Tensor:
@@ -365,14 +363,16 @@ class LocalQuadraticQ(nn.Module):
 
     def _features(self, delta: torch.Tensor) -> torch.Tensor:
         """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]``: ``q(δ) = θ·φ(δ)``."""
-        quad = self._pair_coef * delta[..., self._pair_j] * delta[..., self._pair_k]
+        quad = self._pair_coef * delta.index_select(-1, self._pair_j) * delta.index_select(-1, self._pair_k)
         return torch.cat([torch.ones_like(delta[..., :1]), delta, quad], dim=-1)
 
     def _feature_slopes(self, delta: torch.Tensor) -> torch.Tensor:
         """``Q = ∂φ_quad/∂δ_m`` ``[..., d, P - 1 - d]``, the quadratic block of ``∂φ/∂δ = [0 | I | Q]``."""
         J, K, coef = self._pair_j, self._pair_k, self._pair_coef.to(delta.dtype)
         m = torch.arange(self.obs_dim, device=delta.device).unsqueeze(-1)
-        return coef * ((J == m) * delta[..., None, K] + (K == m) * delta[..., None, J])
+        at_k = delta.index_select(-1, K).unsqueeze(-2)  # delta[..., None, K], gathered ~3x faster
+        at_j = delta.index_select(-1, J).unsqueeze(-2)
+        return coef * ((J == m) * at_k + (K == m) * at_j)
 
     # ------------------------------------------------------------------------------ adapters
 
@@ -390,6 +390,55 @@ class LocalQuadraticQ(nn.Module):
             _greedy_one_hot, in_keys=[keys.ACTION_VALUE], out_keys=[keys.ACTION, "chosen_action_value"]
         )
         return TensorDictSequential(self.as_value_network(), greedy)
+
+
+class _ActionIndex:
+    """One action's exact neighbour search in the periodic metric of :meth:`LocalQuadraticQ._search_coordinates`.
+
+    A plain ``cKDTree`` over the instances and their periodic images (the minimum-image trick:
+    each angle coordinate ``c`` in ``[0, P)`` also appears at ``c + P`` if ``c < P/2``, else at
+    ``c − P``; ``2^{n_angles}`` copies), because ``cKDTree``'s own periodic search (``boxsize``)
+    costs 2-3x as much per query (``bench_learners.py`` prints both). Every instance's nearest
+    image is among the copies, and any other copy of it is at least ``P/2`` farther along some
+    angle; so wherever the ``k``-th neighbour found is nearer than the smallest ``P/2``, the ``k``
+    found are the ``k`` nearest instances, each once. The search stops at that distance, and the
+    queries it leaves short (a sparse memory) go to the periodic tree, built when first needed;
+    once most queries so far were left short, the copies cost more than they save and the
+    periodic tree answers alone (until the memory changes). Either way the answer is the same."""
+
+    def __init__(self, positions: np.ndarray, coords: np.ndarray, box: np.ndarray):
+        self.positions, self.coords, self.box = positions, coords, box
+        angles = np.flatnonzero(box > 0)
+        image = coords + np.where(coords < box / 2, box, -box)  # the other copy of every angle coordinate
+        copies = []
+        for shifted in itertools.product((False, True), repeat=len(angles)):
+            copy = coords.copy()
+            for j, shift in zip(angles, shifted):
+                if shift:
+                    copy[:, j] = image[:, j]
+            copies.append(copy)
+        self.tree = cKDTree(np.concatenate(copies))
+        self.reach = box[angles].min() / 2 if len(angles) else math.inf
+        self._periodic, self._asked, self._short = None, 0, 0  # queries so far, and those left short
+
+    def query(self, coords: np.ndarray, k: int, workers: int, periodic: bool = False) -> np.ndarray:
+        """Memory positions ``[N, k]`` of the ``k`` nearest instances to ``coords [N, d]``, nearest first."""
+        n = len(coords)
+        if periodic or 2 * self._short > self._asked:
+            return self.positions[self.periodic_tree().query(coords, k=k, workers=workers)[1].reshape(n, k)]
+        # beyond `reach` the copies cannot be trusted: the search stops there (inf where it found too few)
+        dist, nearest = self.tree.query(coords, k=k, workers=workers, distance_upper_bound=self.reach)
+        far = np.flatnonzero(dist.reshape(n, k)[:, -1] >= self.reach)
+        nearest = nearest.reshape(n, k) % len(self.positions)  # a copy -> its instance
+        if len(far):
+            nearest[far] = self.periodic_tree().query(coords[far], k=k, workers=workers)[1].reshape(len(far), k)
+        self._asked, self._short = self._asked + n, self._short + len(far)
+        return self.positions[nearest]
+
+    def periodic_tree(self) -> cKDTree:
+        if self._periodic is None:
+            self._periodic = cKDTree(self.coords, boxsize=self.box)
+        return self._periodic
 
 
 def _greedy_one_hot(action_value: torch.Tensor):

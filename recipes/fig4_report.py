@@ -172,13 +172,12 @@ class Curve:
 
 def aggregate(members: list[Run], window: int, reps: int, seed: int = 0) -> Curve:
     """IQM over seeds of the window-averaged curves, with 95% stratified-bootstrap intervals."""
-    import scipy.stats
     from rliable import library as rly
 
     scores = np.stack([window_average(m.success, window) for m in members])  # [seeds, evals]
 
     def iqm_per_point(x):  # rliable's aggregate_iqm of each column, in one call
-        return scipy.stats.trim_mean(x, proportiontocut=0.25, axis=0)
+        return trimmed_mean(x, axis=0)
 
     np.random.seed(seed)  # noqa: NPY002  (rliable draws its bootstrap from numpy's global generator)
     point, interval = rly.get_interval_estimates({"c": scores}, iqm_per_point, reps=reps)
@@ -278,10 +277,23 @@ def fmt_episodes(e: Estimate, censored: int) -> str:
 
 
 def iqm(x) -> float:
-    """Interquartile mean (rliable's ``aggregate_iqm``) of a 1-D sample."""
-    from rliable import metrics
+    """Interquartile mean of a sample: rliable's ``aggregate_iqm``, bitwise (tested)."""
+    return float(trimmed_mean(np.asarray(x, float).reshape(-1), axis=0))
 
-    return float(metrics.aggregate_iqm(np.asarray(x, float)))
+
+def trimmed_mean(a: np.ndarray, axis: int) -> np.ndarray:
+    """The 25% trimmed mean along ``axis``, as ``scipy.stats.trim_mean(a, 0.25, axis)`` computes it
+    (rliable's IQM): the same partition, then the mean of the middle half, so bitwise its result.
+    Without scipy's per-call argument handling (about 0.3 ms, against 0.02 ms for the arithmetic),
+    which the bootstrap pays on every resample: the reports' hundreds of thousands of calls."""
+    n = a.shape[axis]
+    if n == 0:
+        return np.full(a.shape[:axis] + a.shape[axis + 1 :], np.nan)  # as scipy gives
+    low = int(0.25 * n)
+    high = n - low
+    middle = [slice(None)] * a.ndim
+    middle[axis] = slice(low, high)
+    return np.mean(np.partition(a, (low, high - 1), axis)[tuple(middle)], axis=axis)
 
 
 @dataclass
@@ -315,10 +327,17 @@ def estimate(statistic, *samples, reps: int, seed: int = 0) -> Estimate:
 
 
 def probability_of_improvement(x, y) -> float:
-    """P(a run of X scores above a run of Y), rliable's Mann-Whitney form (ties count a half)."""
-    from rliable import metrics
-
-    return float(metrics.probability_of_improvement(np.asarray(x)[:, None], np.asarray(y)[:, None]))
+    """P(a run of X scores above a run of Y), ties counting a half: rliable's
+    ``probability_of_improvement`` for one task (the Mann-Whitney ``U`` over ``n m``, 0.5 for
+    identical samples), counted pair by pair. ``U`` is a multiple of 1/2, exact in float64, so the
+    result is bitwise rliable's (tested), without scipy's ``mannwhitneyu`` overhead (1.3 ms a call)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if not (np.isfinite(x).all() and np.isfinite(y).all()):
+        return float("nan")  # as mannwhitneyu propagates it
+    if np.array_equal(x, y):
+        return 0.5
+    u = (x[:, None] > y).sum() + 0.5 * (x[:, None] == y).sum()
+    return float(u / (len(x) * len(y)))
 
 
 def spearman(x, y) -> float:

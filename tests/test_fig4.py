@@ -105,6 +105,29 @@ def test_estimate_resamples_conditions_independently():
     assert R.estimate(np.mean, b, reps=50).low == 2.0  # no spread, no interval
 
 
+def test_iqm_and_probability_of_improvement_are_bitwise_rliables():
+    """The reports' per-resample statistics, written without scipy's per-call overhead, give
+    rliable's numbers exactly: continuous samples and tied, discrete ones (success rates,
+    censored episode counts), of every size the studies use."""
+    import scipy.stats
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+
+    def sample(n):
+        return rng.normal(size=n) if rng.random() < 0.5 else rng.integers(0, 5, n) / 4  # ties
+
+    for n in list(range(1, 31)) * 20:
+        x, y = sample(n), sample(int(rng.integers(1, 31)))
+        assert R.iqm(x) == float(metrics.aggregate_iqm(x))
+        assert R.probability_of_improvement(x, y) == float(metrics.probability_of_improvement(x[:, None], y[:, None]))
+        table = rng.normal(size=(n, 25)) if rng.random() < 0.5 else rng.integers(0, 10, (n, 25)) / 10
+        np.testing.assert_array_equal(R.trimmed_mean(table, axis=0), scipy.stats.trim_mean(table, 0.25, axis=0))
+    same = sample(7)
+    assert R.probability_of_improvement(same, same.copy()) == 0.5  # rliable's convention for identical samples
+    assert np.isnan(R.iqm([])) and np.isnan(R.probability_of_improvement([np.nan, 1.0], [0.0]))
+
+
 def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
     from recipes.fig4 import tuning_table
 

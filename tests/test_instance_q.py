@@ -209,12 +209,38 @@ def test_kd_tree_neighbours_equal_brute_force_with_angles_wrapped():
     queries[:50, 1] = math.pi - 1e-3  # next to the cut: neighbours on both sides of it
     kd = q._neighbours(q._search_coordinates(queries))
     assert torch.equal(kd, q._brute_force_neighbours(queries))
+    assert torch.equal(kd, q._neighbours(q._search_coordinates(queries), periodic=True))  # cKDTree's boxsize
     assert (kd >= 0).all()
+    index = q._index()[0]
+    assert index._asked == 500 and index._short == 0  # dense: the copies answered every query themselves
     # one action with fewer instances than k: the rest is -1, as brute force says
     few = LocalQuadraticQ(2, 2, inductive_neighbours=4)
     few.add(torch.randn(3, 2), torch.tensor([0, 0, 1]), torch.zeros(3, 1), torch.zeros(3, 2), torch.ones(3, 1))
     x = torch.randn(7, 2)
     assert torch.equal(few._neighbours(few._search_coordinates(x)), few._brute_force_neighbours(x))
+
+
+def test_sparse_memories_fall_back_to_the_periodic_search_with_the_same_answer():
+    """Where the k-th neighbour lies beyond half a period, a farther copy of an instance could be
+    among the k found: those queries go to the periodic tree, and once most do, all of them."""
+    gen = torch.Generator().manual_seed(3)
+    low, span = torch.tensor([0.0, -math.pi, 0.0, -math.pi]), torch.tensor([2.0, 2 * math.pi, 2.0, 2 * math.pi])
+    q = LocalQuadraticQ(4, 1, inductive_neighbours=20, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1, 0.3, 1]))
+    points = torch.rand(200, 4, generator=gen) * span + low
+    q.add(points, torch.zeros(200, dtype=torch.long), torch.zeros(200, 1), torch.zeros(200, 4), torch.ones(200, 1))
+    near = points[:40] + 1e-3  # next to stored instances: the copies answer
+    far = torch.rand(60, 4, generator=gen) * span + low
+    far[:, 0] += 6.0  # far outside the data along a distance: the 20th neighbour is beyond half a period
+    queries = torch.cat([near, far])
+    index = q._index()[0]
+    kd = q._neighbours(q._search_coordinates(queries))
+    assert 0 < index._short < index._asked == 100  # some queries fell back, not all
+    assert torch.equal(kd, q._brute_force_neighbours(queries))
+    assert 2 * index._short > index._asked  # most fell back: the periodic tree now answers alone ...
+    again = q._neighbours(q._search_coordinates(queries))
+    assert index._asked == 100 and torch.equal(again, kd)  # ... with the same answer
+    q.add(points[:1], torch.zeros(1, dtype=torch.long), torch.zeros(1, 1), torch.zeros(1, 4), torch.ones(1, 1))
+    assert q._index()[0]._asked == 0  # a changed memory gets a fresh index, copies first
 
 
 def test_untrusted_fits_stay_within_their_neighbours_values():

@@ -22,7 +22,7 @@ TARGETS = {10_000: 50_000, 50_000: 20_000}  # the speed issue's queries/s per in
 
 def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
     print(f"LocalQuadraticQ, {n_queries} queries, values and gradients for all 5 actions (l = 3, k = 9)")
-    head = ("KD-tree q/s", "brute q/s", "KD / brute", "fits alone q/s", "KD / target")
+    head = ("KD-tree q/s", "boxsize q/s", "brute q/s", "KD / brute", "fits alone q/s", "KD / target")
     print(f"{'instances/action':>17s}" + "".join(f"{h:>16s}" for h in head))
     queries = torch.rand(n_queries, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
     for size in sizes:
@@ -33,11 +33,16 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
         q.evaluate(queries[:1])  # builds the index once, as after every change of the memory
         neighbours = q._brute_force_neighbours(queries)
         kd = timed(lambda q=q: q.evaluate(queries), repeats)
+        coords = q._search_coordinates(queries)
+        assert torch.equal(q._neighbours(coords), q._neighbours(coords, periodic=True)), "the copies are not exact"
+        periodic = timed(  # the same fits on cKDTree's own periodic search (boxsize) instead of the copies
+            lambda q=q: q._fit_all(queries, q._neighbours(q._search_coordinates(queries), periodic=True)), repeats
+        )
         brute = timed(
             lambda q=q: q._fit_all(queries, q._brute_force_neighbours(queries)), 1 if size > 1000 else repeats
         )
         fits = timed(lambda q=q, nb=neighbours: q._fit_all(queries, nb), repeats)
-        rates = (f"{n_queries / kd:,.0f}", f"{n_queries / brute:,.0f}")
+        rates = (f"{n_queries / kd:,.0f}", f"{n_queries / periodic:,.0f}", f"{n_queries / brute:,.0f}")
         target = f"{n_queries / kd / TARGETS[size]:.2f}x of {TARGETS[size]:,}" if size in TARGETS else "-"
         cells = (*rates, f"{brute / kd:.2f}x", f"{n_queries / fits:,.0f}", target)
         print(f"{size:17,d}" + "".join(f"{c:>16s}" for c in cells))
