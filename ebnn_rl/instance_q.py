@@ -404,7 +404,8 @@ class _ActionIndex:
     found are the ``k`` nearest instances, each once. The search stops at that distance, and the
     queries it leaves short (a sparse memory) go to the periodic tree, built when first needed;
     once most queries so far were left short, the copies cost more than they save and the
-    periodic tree answers alone (until the memory changes). Either way the answer is the same."""
+    periodic tree answers alone (until the memory changes). Either way the neighbours are the same
+    (bar distances that tie to within rounding, which may come in either order)."""
 
     def __init__(self, positions: np.ndarray, coords: np.ndarray, box: np.ndarray):
         self.positions, self.coords, self.box = positions, coords, box
@@ -436,6 +437,7 @@ class _ActionIndex:
         return self.positions[nearest]
 
     def periodic_tree(self) -> cKDTree:
+        """``cKDTree``'s own periodic search over the instances (``boxsize``), built once."""
         if self._periodic is None:
             self._periodic = cKDTree(self.coords, boxsize=self.box)
         return self._periodic

@@ -284,7 +284,7 @@ def iqm(x) -> float:
 def trimmed_mean(a: np.ndarray, axis: int) -> np.ndarray:
     """The 25% trimmed mean along ``axis``, as ``scipy.stats.trim_mean(a, 0.25, axis)`` computes it
     (rliable's IQM): the same partition, then the mean of the middle half, so bitwise its result.
-    Without scipy's per-call argument handling (about 0.3 ms, against 0.02 ms for the arithmetic),
+    Without scipy's per-call argument handling (0.15 ms a call, against 0.01 ms for the arithmetic),
     which the bootstrap pays on every resample: the reports' hundreds of thousands of calls."""
     n = a.shape[axis]
     if n == 0:
@@ -330,7 +330,7 @@ def probability_of_improvement(x, y) -> float:
     """P(a run of X scores above a run of Y), ties counting a half: rliable's
     ``probability_of_improvement`` for one task (the Mann-Whitney ``U`` over ``n m``, 0.5 for
     identical samples), counted pair by pair. ``U`` is a multiple of 1/2, exact in float64, so the
-    result is bitwise rliable's (tested), without scipy's ``mannwhitneyu`` overhead (1.3 ms a call)."""
+    result is bitwise rliable's (tested), in 0.016 ms a call against 0.70 ms through ``mannwhitneyu``."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     if not (np.isfinite(x).all() and np.isfinite(y).all()):
         return float("nan")  # as mannwhitneyu propagates it

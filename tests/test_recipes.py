@@ -82,6 +82,15 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert set(timing) == {*phases, "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
 
 
+def test_the_entry_point_loads_no_torch_until_a_job_runs():
+    """A sweep's launcher process only composes configs: importing the entry point must not pull
+    in torch, TorchRL or dm_control (about 4 s of every sweep's start); the job imports them."""
+    code = "import sys, recipes.train; print(sorted({'torch', 'torchrl', 'dm_control'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
 def test_smoke_run_mlp(tmp_path, theory_dir):
     run_dir = tmp_path / "mlp"
     train(run_dir, theory_dir, "learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
