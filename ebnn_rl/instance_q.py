@@ -398,14 +398,15 @@ class _ActionIndex:
     A plain ``cKDTree`` over the instances and their periodic images (the minimum-image trick:
     each angle coordinate ``c`` in ``[0, P)`` also appears at ``c + P`` if ``c < P/2``, else at
     ``c − P``; ``2^{n_angles}`` copies), because ``cKDTree``'s own periodic search (``boxsize``)
-    costs 2-3x as much per query (``bench_learners.py`` prints both). Every instance's nearest
-    image is among the copies, and any other copy of it is at least ``P/2`` farther along some
-    angle; so wherever the ``k``-th neighbour found is nearer than the smallest ``P/2``, the ``k``
-    found are the ``k`` nearest instances, each once. The search stops at that distance, and the
-    queries it leaves short (a sparse memory) go to the periodic tree, built when first needed;
-    once most queries so far were left short, the copies cost more than they save and the
-    periodic tree answers alone (until the memory changes). Either way the neighbours are the same
-    (bar distances that tie to within rounding, which may come in either order)."""
+    costs 2.2-2.9x as much per query (``bench_learners.py`` times the Q on either). Every
+    instance's nearest image is among the copies, and any other copy of it is at least ``P/2``
+    farther along some angle; so wherever the ``k``-th neighbour found is nearer than the
+    smallest ``P/2``, the ``k`` found are the ``k`` nearest instances, each once. The search
+    stops at that distance, and the queries it leaves short (a sparse memory) go to the periodic
+    tree, built when first needed; once most queries so far were left short, the copies cost
+    more than they save and the periodic tree answers alone (until the memory changes). Either
+    way the neighbours are the same (bar distances that tie to within rounding, which may come
+    in either order)."""
 
     def __init__(self, positions: np.ndarray, coords: np.ndarray, box: np.ndarray):
         self.positions, self.coords, self.box = positions, coords, box
