@@ -1,7 +1,8 @@
 """The training recipe's factories and its per-episode step: env and theory, explanation, replay
-buffer, learner, exploration, collecting and training on one episode. ``recipes/train.py``
-composes them; only it reads the config. Learners, evaluation, recordings, run files and the
-config check live beside this module, one concern each."""
+buffer, learner, exploration, collecting and training on one episode. ``recipes/train_run.py``
+composes them (``recipes/train.py`` is its Hydra entry point); only they read the config.
+Learners, evaluation, recordings, run files and the config check live beside this module, one
+concern each."""
 
 from __future__ import annotations
 
