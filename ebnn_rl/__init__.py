@@ -1,20 +1,32 @@
-"""ebnn_rl: explanation-based neural network learning (Mitchell & Thrun 1993) for TorchRL."""
+"""ebnn_rl: explanation-based neural network learning (Mitchell & Thrun 1993) for TorchRL.
 
-from ebnn_rl import functional, keys
-from ebnn_rl.estimators import TDLambdaSlopeEstimator
-from ebnn_rl.instance_q import LocalQuadraticQ
-from ebnn_rl.models import ActionModels, AngleEncoding
-from ebnn_rl.objectives import EBNNLoss
-from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+The names below are imported when first used, so that a tool needing only the torch-free
+helpers (the reports, the study's steps) does not pay for importing torch and TorchRL."""
 
-__all__ = [
-    "AccuracyWeighting",
-    "ActionModels",
-    "AngleEncoding",
-    "EBNNLoss",
-    "LocalQuadraticQ",
-    "ModelJacobianExplainer",
-    "TDLambdaSlopeEstimator",
-    "functional",
-    "keys",
-]
+import importlib
+
+_WHERE = {
+    "AccuracyWeighting": "ebnn_rl.transforms",
+    "ActionModels": "ebnn_rl.models",
+    "AngleEncoding": "ebnn_rl.models",
+    "EBNNLoss": "ebnn_rl.objectives",
+    "LocalQuadraticQ": "ebnn_rl.instance_q",
+    "ModelJacobianExplainer": "ebnn_rl.transforms",
+    "TDLambdaSlopeEstimator": "ebnn_rl.estimators",
+    "functional": "ebnn_rl.functional",
+    "keys": "ebnn_rl.keys",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'ebnn_rl' has no attribute {name!r}")
+    module = importlib.import_module(_WHERE[name])
+    value = module if module.__name__ == f"ebnn_rl.{name}" else getattr(module, name)
+    globals()[name] = value  # once: later lookups find it directly
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

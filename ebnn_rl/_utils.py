@@ -7,11 +7,12 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+if TYPE_CHECKING:  # annotations only: the reports import this module without torch
+    import torch
+    from tensordict import TensorDictBase
+    from tensordict.utils import NestedKey
 
 
 def network_keys(network, observation_key: NestedKey, action_value_key: NestedKey) -> tuple[NestedKey, NestedKey]:

@@ -82,10 +82,12 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert set(timing) == {*phases, "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
 
 
-def test_the_entry_point_loads_no_torch_until_a_job_runs():
-    """A sweep's launcher process only composes configs: importing the entry point must not pull
-    in torch, TorchRL or dm_control (about 4 s of every sweep's start); the job imports them."""
-    code = "import sys, recipes.train; print(sorted({'torch', 'torchrl', 'dm_control'} & set(sys.modules)))"
+@pytest.mark.parametrize("module", ["recipes.train", "recipes.tuned", "recipes.fig4"])
+def test_the_study_steps_load_no_torch_until_a_job_runs(module):
+    """A sweep's launcher only composes configs, and the study's steps between sweeps (the kept
+    setting, the report) only read files: importing them must not pull in torch, TorchRL or
+    dm_control (about 3-4 s each time); a training job imports them."""
+    code = f"import sys, {module}; print(sorted({{'torch', 'torchrl', 'dm_control'}} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "[]"
