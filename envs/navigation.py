@@ -341,11 +341,7 @@ class Navigation(base.Task):
         self._reached = physics.touched() is None and bool(self.arena.in_goal(physics.data.qpos[:2]))
 
     def get_observation(self, physics):
-        view = self.arena.local_view(physics.agent_pose())
-        if self.observation_noise:
-            view = view + self.random.normal(0.0, self.observation_noise, size=4)
-            view[[1, 3]] = wrap_angle(view[[1, 3]])
-        return collections.OrderedDict(observation=view.astype(np.float32))
+        return collections.OrderedDict(observation=observe([self], [physics])[0])
 
     def get_reward(self, physics):
         # float32, as reward_spec says (a Python float would validate as float64)
@@ -357,6 +353,25 @@ class Navigation(base.Task):
         if physics.touched() is not None or self._reached:
             return 0.0  # discount 0: TorchRL reads a LAST step with discount 0 as `terminated`
         return None
+
+
+def observe(tasks, physics) -> np.ndarray:
+    """The observations ``[n, 4]`` (float32) of ``n`` envs of one arena, ``tasks[i]`` seeing
+    ``physics[i]``: the local views computed at once, then each task's observation noise drawn
+    from its own stream. :meth:`Navigation.get_observation` is the case ``n = 1``."""
+    if not len(tasks) == len(physics) > 0:
+        raise ValueError(f"observe needs one physics per task, and at least one: got {len(tasks)} and {len(physics)}")
+    arena = tasks[0].arena
+    if any(t.arena is not arena and t.arena != arena for t in tasks):
+        raise ValueError("observe computes the views of envs of one arena: these tasks have different arenas")
+    qpos = np.stack([p.data.qpos for p in physics])  # [n, 3]
+    poses = np.concatenate([qpos[:, :2], wrap_angle(qpos[:, 2:])], axis=-1)  # Physics.agent_pose, batched
+    views = arena.local_view(poses)
+    for view, task in zip(views, tasks):
+        if task.observation_noise:
+            view += task.random.normal(0.0, task.observation_noise, size=4)
+            view[[1, 3]] = wrap_angle(view[[1, 3]])
+    return views.astype(np.float32)
 
 
 class _Environment(control.Environment):

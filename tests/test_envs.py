@@ -204,6 +204,36 @@ def test_noise_is_seeded_and_changes_outcomes():
     assert not torch.allclose(runs[0]["next", "observation"], runs[2]["next", "observation"])
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_observations_of_many_envs_at_once_are_each_envs_own(noise):
+    """``observe`` (the evaluator's batch) gives what each env's ``get_observation`` gives, bit
+    for bit, and leaves each noise stream where ``get_observation`` leaves it."""
+    one, many = ([nav.reach(observation_noise=noise, actuation_noise=noise, random=s) for s in range(6)] for _ in "ab")
+    for env in one + many:
+        env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(8):  # the physics moved on by random actions (an episode's end does not matter here)
+        for a, b in zip(one, many):
+            action = int(rng.integers(5))
+            for env in (a, b):
+                env.task.before_step(action, env.physics)
+                env.physics.step(nav.N_SUB_STEPS)
+        want = np.stack([a.task.get_observation(a.physics)["observation"] for a in one])
+        got = nav.observe([b.task for b in many], [b.physics for b in many])
+        assert got.dtype == np.float32 and np.array_equal(got, want)
+        assert all(a.task.random.normal() == b.task.random.normal() for a, b in zip(one, many))
+
+
+def test_observe_refuses_tasks_it_cannot_see_at_once():
+    envs = [nav.reach(), nav.reach(goal=(-0.55, 0.55))]
+    with pytest.raises(ValueError, match="different arenas"):
+        nav.observe([e.task for e in envs], [e.physics for e in envs])
+    with pytest.raises(ValueError, match="one physics per task"):
+        nav.observe([envs[0].task], [envs[0].physics, envs[0].physics])
+    with pytest.raises(ValueError, match="at least one"):
+        nav.observe([], [])
+
+
 def test_position_jacobian_matches_finite_differences():
     poses = np.stack([ARENA.sample_start(np.random.default_rng(i)) for i in range(20)])
     jac = ARENA.position_jacobian(ARENA.local_view(poses))
