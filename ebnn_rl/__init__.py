@@ -11,8 +11,10 @@ _WHERE = {
     "AngleEncoding": "ebnn_rl.models",
     "EBNNLoss": "ebnn_rl.objectives",
     "LocalQuadraticQ": "ebnn_rl.instance_q",
+    "LocalQuadraticReplay": "ebnn_rl.instance_q",
     "ModelJacobianExplainer": "ebnn_rl.transforms",
     "TDLambdaSlopeEstimator": "ebnn_rl.estimators",
+    "WholeEpisodes": "ebnn_rl.transforms",
     "functional": "ebnn_rl.functional",
     "keys": "ebnn_rl.keys",
 }

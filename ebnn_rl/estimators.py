@@ -27,12 +27,23 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
     read from ``action_value_grad`` ``[*B, A, d]`` when the network writes it (an approximator
     with its own gradients, such as :class:`~ebnn_rl.instance_q.LocalQuadraticQ`), by autograd
     otherwise. Targets are detached. The explainer's ``model_jacobian`` and
-    ``reward_gradient`` must be in the data; the end of the data (a sampled slice) is a cut.
+    ``reward_gradient`` must be in the data (unless ``slopes=False``).
+
+    Any data, trajectory or not. The recursion chains a step to the one after it in the data
+    only where that one is its successor in the world (:func:`ebnn_rl.functional.successor_cuts`:
+    ``("next", "observation")`` equals the next step's ``observation`` and the trajectory ids,
+    where present, agree); everywhere else, and at the end of the data, the return is cut and
+    bootstrapped from ``V(s_{t+1})``. So a ``[slices, T]`` sample from ``SliceSampler`` gets TD(λ)
+    targets over each slice, a ``RandomSampler`` sample gets exactly the TD(0) targets (every
+    step a cut), and a batch of several envs flattened with ``reshape(-1)`` is cut at each seam
+    instead of chaining one env's last step to the next env's first.
 
     Args:
         gamma: discount ``γ`` (paper: 0.8).
-        lmbda: trace parameter ``λ`` (paper: 0.7).
+        lmbda: trace parameter ``λ`` (paper: 0.7); 0 gives TD(0) targets, 1 Monte-Carlo ones.
         value_network: the (target) Q network.
+        slopes: write ``slope_target`` too (E5); ``False`` gives value targets alone and needs
+            no explanation in the data (the purely inductive learner).
         time_dim: the time dimension of the data; default: the one named ``"time"``, else the last.
     """
 
@@ -48,6 +59,7 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         reward_gradient: NestedKey = keys.REWARD_GRADIENT
         value_target: NestedKey = keys.VALUE_TARGET
         slope_target: NestedKey = keys.SLOPE_TARGET
+        traj_ids: NestedKey = keys.TRAJ_IDS
         # unused, kept so TorchRL's loss plumbing (which forwards these names) finds them
         advantage: NestedKey = "advantage"
         value: NestedKey = keys.ACTION_VALUE
@@ -62,6 +74,7 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         gamma: float,
         lmbda: float,
         value_network: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor],
+        slopes: bool = True,
         time_dim: int | None = None,
         device: torch.device | None = None,
     ):
@@ -72,66 +85,68 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         self.register_buffer("lmbda", torch.tensor(float(lmbda)))
         self.time_dim = time_dim
+        self.slopes = bool(slopes)
 
     @property
     def in_keys(self):
         k = self.tensor_keys
-        return [
-            ("next", k.observation),
-            ("next", k.reward),
-            ("next", k.done),
-            ("next", k.terminated),
-            k.model_jacobian,
-            k.reward_gradient,
-        ]
+        ins = [k.observation, ("next", k.observation), ("next", k.reward), ("next", k.done), ("next", k.terminated)]
+        return [*ins, k.model_jacobian, k.reward_gradient] if self.slopes else ins
 
     @property
     def out_keys(self):
-        return [self.tensor_keys.value_target, self.tensor_keys.slope_target]
+        k = self.tensor_keys
+        return [k.value_target, k.slope_target] if self.slopes else [k.value_target]
 
     def forward(
         self, tensordict: TensorDictBase, *, params=None, target_params: TensorDictBase | None = None, **kwargs
     ) -> TensorDictBase:
-        """Writes ``value_target`` ``[*B, T, 1]`` and ``slope_target`` ``[*B, T, d]``."""
-        value_target, slope_target = self.estimate(tensordict, target_params=target_params)
-        tensordict.set(self.tensor_keys.value_target, value_target)
-        tensordict.set(self.tensor_keys.slope_target, slope_target)
+        """Writes ``value_target`` ``[*B, T, 1]`` and (with ``slopes``) ``slope_target`` ``[*B, T, d]``."""
+        for key, target in zip(self.out_keys, self.estimate(tensordict, target_params=target_params)):
+            tensordict.set(key, target)
         return tensordict
 
     def value_estimate(self, tensordict, target_params=None, next_value=None, **kwargs) -> torch.Tensor:
         """``Q̂`` only (``[*B, T, 1]``), for losses that ask TorchRL's way."""
         return self.estimate(tensordict, target_params=target_params)[0]
 
-    def estimate(self, tensordict: TensorDictBase, *, target_params=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(Q̂, ∇̂)`` for the trajectories in ``tensordict``, without writing them."""
+    def estimate(self, tensordict: TensorDictBase, *, target_params=None) -> tuple[torch.Tensor, ...]:
+        """``(Q̂, ∇̂)`` (``(Q̂,)`` without ``slopes``) for the data in ``tensordict``, without writing them."""
         k = self.tensor_keys
         reward, done, terminated = (self._get(tensordict, ("next", key)) for key in (k.reward, k.done, k.terminated))
-        jacobian, reward_grad = self._get(tensordict, k.model_jacobian), self._get(tensordict, k.reward_gradient)
-        next_obs = self._get(tensordict, ("next", k.observation))
+        obs, next_obs = self._get(tensordict, k.observation), self._get(tensordict, ("next", k.observation))
         time_dim = self._get_time_dim(None, tensordict) - tensordict.ndim - 1
-        value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params)
+        # a step whose successor in the data is not its successor in the world ends its return there
+        cut = done.bool() | F.successor_cuts(obs, next_obs, done, tensordict.get(k.traj_ids, None), time_dim=time_dim)
+        value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params, grad=self.slopes)
         value_target = F.td_lambda_value_estimate(
-            self.gamma, self.lmbda, value, reward.to(value.dtype), done, terminated, time_dim=time_dim
+            self.gamma, self.lmbda, value, reward.to(value.dtype), cut, terminated, time_dim=time_dim
         )
+        if not self.slopes:
+            return (value_target,)
+        jacobian, reward_grad = self._get(tensordict, k.model_jacobian), self._get(tensordict, k.reward_gradient)
         slope_target = F.td_lambda_slope_estimate(
-            self.gamma, self.lmbda, grad, reward_grad, jacobian, done, terminated, time_dim=time_dim
+            self.gamma, self.lmbda, grad, reward_grad, jacobian, cut, terminated, time_dim=time_dim
         )
         return value_target, slope_target
 
-    def next_state_value_and_grad(self, observation: torch.Tensor, *, target_params=None):
-        """``V(s) = max_a Q(s, a)`` ``[*B, 1]`` and ``g = ∂Q(s, a*)/∂s`` ``[*B, d]``, detached."""
+    def next_state_value_and_grad(self, observation: torch.Tensor, *, target_params=None, grad: bool = True):
+        """``V(s) = max_a Q(s, a)`` ``[*B, 1]`` and ``g = ∂Q(s, a*)/∂s`` ``[*B, d]`` (``None``
+        without ``grad``), detached."""
         F._check_finite(**{"next observation": observation})
-        obs = observation.detach().requires_grad_(True)
+        obs = observation.detach().requires_grad_(grad)
         context = target_params.to_module(self.value_network) if target_params is not None else nullcontext()
-        with context, torch.enable_grad():
+        with context, torch.set_grad_enabled(grad):
             action_value, action_value_grad = self._action_values(obs)
             value, best = action_value.max(-1, keepdim=True)
+            if not grad:
+                return value.detach(), None
             if action_value_grad is None:
-                (grad,) = torch.autograd.grad(value.sum(), obs)
+                (slope,) = torch.autograd.grad(value.sum(), obs)
             else:
                 index = best.unsqueeze(-1).expand(*best.shape, action_value_grad.shape[-1])
-                grad = action_value_grad.gather(-2, index).squeeze(-2)
-        return value.detach(), grad.detach()
+                slope = action_value_grad.gather(-2, index).squeeze(-2)
+        return value.detach(), slope.detach()
 
     def _action_values(self, obs: torch.Tensor):
         k = self.tensor_keys

@@ -21,9 +21,12 @@ from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 __all__ = [
     "checks_value",
+    "input_gradient",
+    "model_explanation",
     "n_step_accuracy",
     "one_step_accuracy",
     "prediction_error",
+    "successor_cuts",
     "td_lambda_slope_estimate",
     "td_lambda_value_estimate",
     "value_checks",
@@ -172,6 +175,98 @@ def n_step_accuracy(accuracy: torch.Tensor, done: torch.Tensor, *, time_dim: int
         carry = acc[t] * torch.where(done[t], torch.ones_like(carry), carry)
         out[t] = carry
     return out.movedim(0, time_dim)
+
+
+def successor_cuts(
+    observation: torch.Tensor,
+    next_observation: torch.Tensor,
+    done: torch.Tensor,
+    traj_ids: torch.Tensor | None = None,
+    *,
+    time_dim: int = -2,
+) -> torch.Tensor:
+    """Where the data's next step is not the world's next step:
+
+        ``cut_t = ¬done_t ∧ (s'_t ≠ s_{t+1} ∨ id_t ≠ id_{t+1})``  for ``t < T − 1``, else ``False``,
+
+    with ``s'_t`` the next observation of step ``t``, ``s_{t+1}`` the observation of the step
+    that follows it in the data and ``id`` the trajectory ids (when given). A TD(λ) recursion
+    may chain step ``t`` to step ``t + 1`` only where ``cut_t`` is ``False``; where it is
+    ``True``, the return is cut there (bootstrapped from ``V(s'_t)``), exactly as at the end of a
+    sampled slice. That makes E4 and E5 right on data that is not one trajectory: a
+    ``RandomSampler`` sample (every step a cut: the TD(0) targets), a batch of several envs
+    flattened with ``reshape(-1)`` (a cut at each seam), a cut ``frames_per_batch`` batch.
+    Stitching at an identical observation is no cut: under the Markov property the steps after
+    it are a trajectory from that state.
+
+    Shapes: ``observation``, ``next_observation`` ``[*B, T, d]``; ``done`` ``[*B, T, 1]``;
+    ``traj_ids`` ``[*B, T]`` or ``[*B, T, 1]``. Returns ``[*B, T, 1]`` bool.
+    """
+    if observation.shape != next_observation.shape:
+        raise ValueError(
+            f"observation {tuple(observation.shape)} and next observation {tuple(next_observation.shape)} "
+            "must have the same shape"
+        )
+    if tuple(done.shape) != (*observation.shape[:-1], 1):
+        raise ValueError(f"done must have shape {(*observation.shape[:-1], 1)}, got {tuple(done.shape)}")
+    obs, nxt, done = (x.movedim(time_dim, 0) for x in (observation, next_observation, done))
+    T = obs.shape[0]
+    cut = torch.zeros_like(done, dtype=torch.bool)
+    if T < 2:
+        return cut.movedim(0, time_dim)
+    broken = (nxt[:-1] != obs[1:]).any(-1, keepdim=True)
+    if traj_ids is not None:
+        ids = traj_ids.reshape(done.movedim(0, time_dim).shape).movedim(time_dim, 0)
+        broken = broken | (ids[:-1] != ids[1:])
+    cut[:-1] = broken & ~done[:-1].bool()
+    return cut.movedim(0, time_dim)
+
+
+def model_explanation(model, observation: torch.Tensor, action: torch.Tensor):
+    """E1 for any model ``M(s, a) -> (ŝ', r̂)``: ``(ŝ', r̂, J, ρ)`` with
+
+        ``J[..., i, j] = ∂ŝ'_i/∂s_j``,  ``ρ[..., j] = ∂r̂/∂s_j``,
+
+    by forward-mode autograd (``torch.func.jvp``): one pass per state entry ``j`` with the tangent
+    ``e_j`` at every sample at once, so the model must treat the samples of a batch
+    independently (no batch statistics). No gradient flows into the model.
+
+    Shapes: ``observation`` ``[*B, d]``; ``action`` as the model takes it. Returns ``[*B, d]``,
+    ``[*B, 1]``, ``[*B, d, d]``, ``[*B, d]``.
+    """
+    obs = observation.detach()
+    d = obs.shape[-1]
+
+    def predict(s):
+        next_obs, reward = model(s, action)
+        return next_obs, reward
+
+    with torch.no_grad():
+        columns = [torch.func.jvp(predict, (obs,), (_basis(obs, j),)) for j in range(d)]
+    (next_obs, reward), _ = columns[0]
+    if next_obs.shape != obs.shape or reward.shape != (*obs.shape[:-1], 1):
+        raise ValueError(
+            f"the model must return next observations {tuple(obs.shape)} and rewards {(*obs.shape[:-1], 1)}, "
+            f"got {tuple(next_obs.shape)} and {tuple(reward.shape)}"
+        )
+    jac = torch.stack([tangent[0] for _, tangent in columns], dim=-1)  # column j: ∂ŝ'/∂s_j
+    rho = torch.cat([tangent[1] for _, tangent in columns], dim=-1)
+    return next_obs, reward, jac, rho
+
+
+def input_gradient(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(q, ∂q/∂s)`` for ``q = f(s)`` ``[*B, 1]`` at ``s = observation`` ``[*B, d]``, by forward
+    mode: ``(∂q/∂s)_j = jvp(f, s, e_j)``, one pass per state entry for every sample at once
+    (``f`` must treat samples independently). Differentiable in ``f``'s parameters without a
+    double backward, so it runs under ``torch.compile``; E6's ``∂Q(s, a_t)/∂s``. Returns
+    ``[*B, 1]`` and ``[*B, d]``."""
+    columns = [torch.func.jvp(f, (observation,), (_basis(observation, j),)) for j in range(observation.shape[-1])]
+    return columns[0][0], torch.cat([tangent for _, tangent in columns], dim=-1)
+
+
+def _basis(like: torch.Tensor, j: int) -> torch.Tensor:
+    """``e_j`` at every sample: ``[*B, d]``, the state-entry basis vector ``j`` broadcast."""
+    return torch.eye(like.shape[-1], dtype=like.dtype, device=like.device)[j].expand_as(like)
 
 
 def td_lambda_value_estimate(

@@ -17,6 +17,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from ebnn_rl import keys
+from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.functional import _check_finite, checks_value, wrap_angle
 from ebnn_rl.models import action_index
 
@@ -210,6 +211,10 @@ class LocalQuadraticQ(nn.Module):
         value, grad = value.reshape(*lead, self.num_actions), grad.reshape(*lead, self.num_actions, self.obs_dim)
         return value.to(dtype), grad.to(dtype)
 
+    def action_values(self, observation: torch.Tensor) -> torch.Tensor:
+        """``Q(x, ·)`` ``[*B, A]`` alone: the planners' ``action_values`` interface."""
+        return self.evaluate(observation)[0]
+
     # ----------------------------------------------------------------------------- neighbours
 
     def _search_coordinates(self, x: torch.Tensor) -> np.ndarray:
@@ -390,6 +395,51 @@ class LocalQuadraticQ(nn.Module):
             _greedy_one_hot, in_keys=[keys.ACTION_VALUE], out_keys=[keys.ACTION, "chosen_action_value"]
         )
         return TensorDictSequential(self.as_value_network(), greedy)
+
+
+class LocalQuadraticReplay:
+    """The paper's training step for :class:`LocalQuadraticQ`: experience replay (Lin 1991) over
+    every stored transition, each sweep E4 and E5 under the current Q, then the memory
+    re-targeted (section 3: "memorizes all training instances and their slopes").
+
+        replay = LocalQuadraticReplay(q, gamma=0.8, lmbda=0.7)
+        for episode in episodes:
+            rb.extend(episode)                    # explained and weighted as it is written
+            replay(rb[: len(rb)], sweeps=1)       # every stored transition, oldest first
+
+    ``episodes`` are the stored transitions in the order they were collected (whole episodes
+    back to back, flat, explained and weighted: ``slope_weight`` is read). The memory holds them
+    in that order: the first ``len(q)`` must be the ones it holds already (their states are
+    checked; anything else is refused) and the rest are added, so the neighbour index is rebuilt
+    only when new transitions arrive. Returns ``episodes`` with the targets of the last sweep.
+    """
+
+    def __init__(self, q: LocalQuadraticQ, *, gamma: float = 0.8, lmbda: float = 0.7):
+        if not isinstance(q, LocalQuadraticQ):
+            raise TypeError(f"q must be a LocalQuadraticQ, got {type(q).__name__}")
+        self.q = q
+        self.estimator = TDLambdaSlopeEstimator(gamma=gamma, lmbda=lmbda, value_network=q.as_value_network())
+
+    def __call__(self, episodes, sweeps: int = 1):
+        if episodes.ndim != 1:
+            raise ValueError(f"episodes must be flat [N] transitions in collection order, got shape {episodes.shape}")
+        if sweeps < 1:
+            raise ValueError(f"sweeps must be at least 1, got {sweeps}")
+        old = len(self.q)
+        if old > len(episodes) or not torch.equal(episodes[keys.OBSERVATION][:old].to(self.q.states), self.q.states):
+            raise ValueError(
+                f"the memory's {old} instances are not the first {old} of the {len(episodes)} transitions given: "
+                "replay needs every stored transition, oldest first, new ones appended"
+            )
+        for _ in range(sweeps):
+            self.estimator(episodes)  # targets under the current Q
+            targets = (episodes[keys.VALUE_TARGET], episodes[keys.SLOPE_TARGET], episodes[keys.SLOPE_WEIGHT])
+            old = len(self.q)
+            if old:
+                self.q.set_targets(*(t[:old] for t in targets))
+            if old < len(episodes):
+                self.q.add(episodes[keys.OBSERVATION][old:], episodes[keys.ACTION][old:], *(t[old:] for t in targets))
+        return episodes
 
 
 class _ActionIndex:

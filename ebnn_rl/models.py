@@ -45,7 +45,9 @@ def _encode_angles(observation: torch.Tensor, angle_mask: torch.Tensor, angle_di
     if not angle_dims:
         return observation
     cos = torch.where(angle_mask, observation.cos(), observation)
-    return torch.cat([cos, observation[..., list(angle_dims)].sin()], dim=-1)
+    # the sines by slices, not a list index: the same numbers, and inductor's backward through
+    # forward-mode tangents of an index_select crashed on the zero tangents it gets (torch 2.13, CPU)
+    return torch.cat([cos, *(observation[..., i : i + 1].sin() for i in angle_dims)], dim=-1)
 
 
 class AngleEncoding(nn.Module):

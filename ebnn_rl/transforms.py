@@ -68,10 +68,15 @@ class ModelJacobianExplainer(_KeyedTransform):
       explanation (and a placeholder after each reset). Explain the collected rollout instead.
 
     Args:
-        action_models: the domain theory.
+        action_models: the domain theory: an :class:`~ebnn_rl.models.ActionModels` (Jacobians in
+            closed form, ~3x faster) or any model ``model(observation, action) ->
+            (next_observation, reward)`` over batches, the planners' interface (Jacobians by
+            ``torch.func`` forward mode, :func:`ebnn_rl.functional.model_explanation`).
         max_prediction_error: ``e_max``, the error at which a step is no longer trusted.
         state_scale: ``σ_s``, a scalar or one per state entry.
         reward_scale: ``σ_r``.
+        angle_dims: state entries that are angles, differenced on the circle in ``e_t``; by
+            default an ``ActionModels``' own (none for another model).
     """
 
     @dataclasses.dataclass
@@ -87,16 +92,23 @@ class ModelJacobianExplainer(_KeyedTransform):
 
     def __init__(
         self,
-        action_models: ActionModels,
+        action_models,
         *,
         max_prediction_error: float,
         state_scale: float | torch.Tensor = 1.0,
         reward_scale: float = 1.0,
+        angle_dims=None,
     ):
         super().__init__()
-        if not isinstance(action_models, ActionModels):
-            raise TypeError(f"action_models must be an ActionModels, got {type(action_models).__name__}")
+        if not callable(action_models):
+            raise TypeError(
+                "action_models must be an ActionModels or a model(observation, action) -> (next_observation, "
+                f"reward), got {type(action_models).__name__}"
+            )
         self.action_models = action_models
+        if angle_dims is None:
+            angle_dims = getattr(action_models, "angle_dims", ()) if isinstance(action_models, ActionModels) else ()
+        self.angle_dims = tuple(int(i) for i in angle_dims)
         scale = torch.as_tensor(state_scale, dtype=torch.float32)
         self.reward_scale = float(reward_scale)
         self.max_prediction_error = float(max_prediction_error)
@@ -112,19 +124,27 @@ class ModelJacobianExplainer(_KeyedTransform):
         self.in_keys = [k.observation, k.action, ("next", k.observation), ("next", k.reward)]
         self.out_keys = [k.predicted_observation, k.predicted_reward, k.model_jacobian, k.reward_gradient, k.accuracy]
 
+    def _dtype(self, observation: torch.Tensor) -> torch.dtype:
+        if isinstance(self.action_models, ActionModels):
+            return self.action_models.in_mean.dtype
+        return observation.dtype if observation.dtype.is_floating_point else torch.get_default_dtype()
+
     def explain(self, observation, action, next_observation, reward) -> dict[NestedKey, torch.Tensor]:
         """E1 and E2 for a batch ``[*B]`` of transitions; returns ``{out_key: tensor}``."""
-        dtype = self.action_models.in_mean.dtype
+        dtype = self._dtype(observation)
         observation, next_observation, reward = (x.to(dtype) for x in (observation, next_observation, reward))
         F._check_finite(observation=observation, next_observation=next_observation, reward=reward)
-        pred_obs, pred_rew, jac, rho = self.action_models.explain(observation, action)
+        if isinstance(self.action_models, ActionModels):
+            pred_obs, pred_rew, jac, rho = self.action_models.explain(observation, action)
+        else:
+            pred_obs, pred_rew, jac, rho = F.model_explanation(self.action_models, observation, action)
         accuracy = F.one_step_accuracy(
             (pred_obs, pred_rew),
             (next_observation, reward),
             self.max_prediction_error,
             state_scale=self.state_scale,
             reward_scale=self.reward_scale,
-            angle_dims=self.action_models.angle_dims,
+            angle_dims=self.angle_dims,
         )
         return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
 
@@ -145,7 +165,7 @@ class ModelJacobianExplainer(_KeyedTransform):
 
     def _placeholders(self, observation: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
         """``ŝ = s``, ``c = 0`` and zeros, for steps with no transition to explain."""
-        dtype, d, lead = self.action_models.in_mean.dtype, self.action_models.obs_dim, observation.shape[:-1]
+        dtype, d, lead = self._dtype(observation), observation.shape[-1], observation.shape[:-1]
         shapes = ((d,), (1,), (d, d), (d,), (1,))
         out = {key: observation.new_zeros(*lead, *shape, dtype=dtype) for key, shape in zip(self.out_keys, shapes)}
         out[self.tensor_keys.predicted_observation] = observation.to(dtype).clone()
@@ -211,19 +231,21 @@ class AccuracyWeighting(_KeyedTransform):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
+        if self.mode != "lob":  # constant weights need no explanation (its dtype where there is one)
+            done, accuracy = self._get(tensordict, ("next", k.done)), tensordict.get(k.accuracy, None)
+            dtype = torch.get_default_dtype() if accuracy is None else accuracy.dtype
+            weight = torch.full(done.shape, 1.0 if self.mode == "uniform" else 0.0, dtype=dtype, device=done.device)
+            tensordict.set(k.slope_weight, weight)
+            return tensordict
         accuracy = self._get(tensordict, k.accuracy)
-        if self.mode == "lob":
-            time_dim = _time_dim(tensordict) - tensordict.ndim - 1
-            done = self._get(tensordict, ("next", k.done)).bool()
-            mask = _valid_steps(tensordict)
-            if mask is not None:  # padded steps: outside every episode, weight 0
-                mask = mask.unsqueeze(-1)
-                accuracy, done = torch.where(mask, accuracy, torch.zeros_like(accuracy)), done | ~mask
-            self._require_whole_episodes(tensordict, done, mask, time_dim)
-            weight = F.n_step_accuracy(accuracy, done, time_dim=time_dim)
-        else:
-            weight = torch.full_like(accuracy, 1.0 if self.mode == "uniform" else 0.0)
-        tensordict.set(k.slope_weight, weight)
+        time_dim = _time_dim(tensordict) - tensordict.ndim - 1
+        done = self._get(tensordict, ("next", k.done)).bool()
+        mask = _valid_steps(tensordict)
+        if mask is not None:  # padded steps: outside every episode, weight 0
+            mask = mask.unsqueeze(-1)
+            accuracy, done = torch.where(mask, accuracy, torch.zeros_like(accuracy)), done | ~mask
+        self._require_whole_episodes(tensordict, done, mask, time_dim)
+        tensordict.set(k.slope_weight, F.n_step_accuracy(accuracy, done, time_dim=time_dim))
         return tensordict
 
     _NOT_WHOLE = (
@@ -294,3 +316,76 @@ def _valid_steps(tensordict: TensorDictBase) -> torch.Tensor | None:
         return None
     mask = mask.bool()
     return mask.squeeze(-1) if mask.shape == (*tensordict.shape, 1) else mask
+
+
+class WholeEpisodes(Transform):
+    """Holds each trajectory's steps until its last one arrives, then passes the whole episode on
+    (to ``transform`` when given: e.g. ``Compose(explainer, AccuracyWeighting("lob"))``).
+
+    For TorchRL's frames-per-batch loop, where a batch ends wherever ``frames_per_batch`` falls
+    and LOB* (a product to the end of each episode) cannot weight it. As a replay buffer's write
+    transform, ``rb.append_transform(WholeEpisodes(explain), invert=True)``, every
+    ``rb.extend(data)`` of the loop stores the episodes that have ended so far, each explained
+    and weighted whole, and keeps the steps of unfinished ones for a later batch; the loop
+    itself is unchanged. Input: a flat batch (``data.reshape(-1)``, several envs' steps
+    interleaved too) or ``[*B, T]`` (a padded one masked by ``("collector", "mask")``), with the
+    trajectory ids a collector writes (``("collector", "traj_ids")``). Output: the ended episodes
+    flat, each contiguous and in time order, episodes in the order of their ids; or ``None``
+    (nothing to store yet), which a replay buffer takes as an empty write. The held steps are
+    part of ``state_dict()``, so a checkpoint keeps them.
+    """
+
+    def __init__(self, transform: Transform | None = None, *, traj_key: NestedKey = keys.TRAJ_IDS):
+        super().__init__()
+        if transform is not None and not callable(transform):
+            raise TypeError(f"transform must be a Transform or callable, got {type(transform).__name__}")
+        self.transform = transform
+        self.traj_key, self.done_key = unravel_key(traj_key), ("next", keys.DONE)
+        self._pending: TensorDictBase | None = None
+
+    @property
+    def pending(self) -> int:
+        """Steps held back: those of episodes that have not ended yet."""
+        return 0 if self._pending is None else self._pending.batch_size.numel()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase | None:
+        data = self._flat(tensordict)
+        if self._pending is not None:
+            data = torch.cat([self._pending, data])
+        ids = data.get(self.traj_key).reshape(-1)
+        ended = torch.isin(ids, ids[data.get(self.done_key).reshape(-1).bool()])
+        held = data[~ended]
+        self._pending = held if held.batch_size.numel() else None  # (an empty TensorDict's numel() is 1)
+        if not ended.any():
+            return None
+        episodes = data[ended]
+        episodes = episodes[torch.sort(ids[ended], stable=True).indices]  # each episode contiguous, in time order
+        return episodes if self.transform is None else self.transform(episodes)
+
+    _call = forward
+
+    def _flat(self, tensordict: TensorDictBase) -> TensorDictBase:
+        for key in (self.traj_key, self.done_key):
+            require(tensordict, key, self)
+        mask = _valid_steps(tensordict)
+        data = tensordict.exclude(keys.COLLECTOR_MASK) if mask is not None else tensordict
+        return data[mask] if mask is not None else data.reshape(-1)
+
+    def get_extra_state(self) -> dict:
+        return {"pending": None if self._pending is None else self._pending.clone()}
+
+    def set_extra_state(self, state: dict) -> None:
+        self._pending = state["pending"]
+
+    _IN_ENV = "WholeEpisodes holds collected steps until their episode ends: use it on a replay buffer, not in an env"
+
+    def set_container(self, container) -> None:
+        if _in_env(container):
+            raise RuntimeError(self._IN_ENV)
+        super().set_container(container)
+
+    def _step(self, tensordict, next_tensordict):
+        raise RuntimeError(self._IN_ENV)
+
+    def transform_observation_spec(self, observation_spec):
+        raise RuntimeError(self._IN_ENV)

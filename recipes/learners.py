@@ -13,8 +13,7 @@ from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import SoftUpdate
 
 from ebnn_rl import keys
-from ebnn_rl.estimators import TDLambdaSlopeEstimator
-from ebnn_rl.instance_q import LocalQuadraticQ
+from ebnn_rl.instance_q import LocalQuadraticQ, LocalQuadraticReplay
 from ebnn_rl.models import AngleEncoding
 from ebnn_rl.objectives import EBNNLoss
 from recipes.domain_theory import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
@@ -53,13 +52,11 @@ class LocalQuadraticLearner:
             feature_scale=torch.tensor(list(c.feature_scale)),
             angle_dims=ANGLE_DIMS,
         )
-        self.estimator = TDLambdaSlopeEstimator(
-            gamma=cfg.gamma, lmbda=cfg.lmbda, value_network=self.q.as_value_network()
-        )
+        self.trainer = LocalQuadraticReplay(self.q, gamma=cfg.gamma, lmbda=cfg.lmbda)
         self.greedy = self.q.greedy_policy()
 
     def action_values(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.q.evaluate(observation)[0]
+        return self.q.action_values(observation)
 
     def value_and_slope(self, observation, action):
         value, grad = self.q.evaluate(observation)
@@ -69,19 +66,9 @@ class LocalQuadraticLearner:
 
     def replay(self, rb: TensorDictReplayBuffer, sweeps: int, targets: bool = True) -> TensorDictBase:
         """``sweeps`` times: every stored transition's targets under the current Q, then the
-        memory re-targeted. The memory holds the stored transitions in order, so only the new
-        ones are added (their neighbour index is rebuilt once) and the rest re-targeted. The
-        returned transitions carry their targets whatever ``targets`` says (they come free)."""
-        data = stored(rb)
-        for _ in range(sweeps):
-            self.estimator(data)  # targets under the current Q
-            targets = (data[keys.VALUE_TARGET], data[keys.SLOPE_TARGET], data[keys.SLOPE_WEIGHT])
-            old = len(self.q)
-            if old:
-                self.q.set_targets(*(t[:old] for t in targets))
-            if old < len(data):
-                self.q.add(data["observation"][old:], data["action"][old:], *(t[old:] for t in targets))
-        return data
+        memory re-targeted (:class:`~ebnn_rl.instance_q.LocalQuadraticReplay`). The returned
+        transitions carry their targets whatever ``targets`` says (they come free)."""
+        return self.trainer(stored(rb), sweeps)
 
     def state_dict(self) -> dict:
         return {"q": self.q.state_dict()}

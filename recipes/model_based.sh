@@ -41,7 +41,7 @@ fi
 if step noisy; then
   clock "noise: theories, then the runs"
   python recipes/pretrain_domain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' \
-    results_dir=recipes/results/noisy progress=false
+    results_dir=recipes/results/noisy overwrite="$overwrite" progress=false
   train +sweep=mb_noisy hydra.sweep.dir="$out/model_based_noisy"
   train +sweep=mb_noisy_planner planner=dyna $dyna hydra.sweep.dir="$out/model_based_noisy"
   train +sweep=mb_noisy_planner planner=lookahead $look hydra.sweep.dir="$out/model_based_noisy"

@@ -9,3 +9,5 @@ kept() { python recipes/tuned.py "$1"; }
 clock() { echo "[${study_name:?}] $(date +%T) $*"; }
 steps=" ${STUDY_STEPS:-${default_steps:?}} "
 step() { [[ "$steps" == *" $1 "* ]]; }
+overwrite=false  # the study's own overwrite=..., for the steps that write results of their own
+for arg in "$@"; do [[ "$arg" == overwrite=* ]] && overwrite=${arg#overwrite=}; done

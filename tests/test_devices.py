@@ -11,7 +11,7 @@ from ebnn_rl import functional as F
 from ebnn_rl import keys
 from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
 from ebnn_rl.instance_q import LocalQuadraticQ
-from ebnn_rl.models import ActionModels
+from ebnn_rl.models import ActionModels, AngleEncoding
 from ebnn_rl.objectives import EBNNLoss
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
 
@@ -106,13 +106,23 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
     estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())
     torch.testing.assert_close(torch.compile(estimator.estimate)(td), estimator.estimate(td))
     estimator(td)
-    for weighting, backend in (("none", "inductor"), ("lob", "eager")):
-        # Tangent Prop differentiates through an input gradient (double backward), which PyTorch's
-        # aot_autograd does not support yet: the slope loss is compiled by dynamo with the eager backend
-        loss = EBNNLoss(q_net(), weighting=weighting, delay_value=False)
+    for weighting in ("none", "lob"):
+        # Tangent Prop differentiates through an input gradient: eager takes it by double backward,
+        # which aot_autograd does not support; compiled, the loss takes it by forward mode (jvp)
+        torch.manual_seed(0)  # bearings encoded, as the recipes' networks (its index_select once crashed inductor)
+        net = torch.nn.Sequential(
+            AngleEncoding(4, (1, 3)), torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5)
+        )
+        loss = EBNNLoss(net, weighting=weighting, delay_value=False)
         loss.make_value_estimator(PrecomputedTargets())
-        out, ref = torch.compile(loss, backend=backend)(td.clone()), loss(td.clone())
+        grads = []
+        for fn in (torch.compile(loss), loss):  # inductor, then eager
+            out = fn(td.clone())
+            loss.zero_grad()
+            (out["loss_value"] + out["loss_slope"]).backward()
+            grads.append((out, [p.grad.clone() for p in loss.parameters()]))
+        (out, compiled), (ref, eager) = grads
         torch.testing.assert_close(out["loss_value"], ref["loss_value"])
         torch.testing.assert_close(out["loss_slope"], ref["loss_slope"])
-        (out["loss_value"] + out["loss_slope"]).backward()
-        assert all(p.grad is not None for p in loss.value_network_params.values(True, True))
+        for a, b in zip(compiled, eager):
+            torch.testing.assert_close(a, b)

@@ -25,13 +25,14 @@ def trajectories(B=3, T=6, seed=0):
     done[:, -1] = True
     terminated = torch.zeros_like(done)
     terminated[0, -1] = True
+    states = torch.randn(B, T + 1, 4, generator=gen)  # s_0 .. s_T of each row: a trajectory
     return TensorDict(
         {
-            "observation": torch.randn(B, T, 4, generator=gen),
+            "observation": states[:, :-1],
             keys.MODEL_JACOBIAN: torch.randn(B, T, 4, 4, generator=gen) * 0.5,
             keys.REWARD_GRADIENT: torch.randn(B, T, 4, generator=gen),
             "next": {
-                "observation": torch.randn(B, T, 4, generator=gen),
+                "observation": states[:, 1:],
                 "reward": torch.randn(B, T, 1, generator=gen),
                 "done": done,
                 "terminated": terminated,

@@ -319,3 +319,88 @@ def test_bad_input_errors():
         F.n_step_accuracy(torch.ones(3, 1), DONE[:2])
     with pytest.raises(ValueError, match="observation has NaN"):
         F.prediction_error(g, torch.full_like(g, float("inf")), V, V)
+
+
+# ----------------------------------------------------- successor cuts, generic model Jacobians
+
+
+def test_successor_cuts_golden():
+    # steps 0-1 chain; step 1 -> 2 is a seam (a different next state); 2 ends (done); 3 -> 4 is a
+    # new trajectory id with the same state (a seam by id alone); the data's last step is never a cut
+    obs = torch.tensor([[0.0], [1.0], [5.0], [3.0], [4.0]])
+    nxt = torch.tensor([[1.0], [2.0], [3.0], [4.0], [9.0]])
+    done = torch.tensor([[False], [False], [True], [False], [False]])
+    ids = torch.tensor([0, 0, 1, 1, 2])
+    want = [[False], [True], [False], [True], [False]]
+    assert F.successor_cuts(obs, nxt, done, ids).tolist() == want
+    assert F.successor_cuts(obs, nxt, done).tolist() == [[False], [True], [False], [False], [False]]
+    batched = F.successor_cuts(obs.expand(3, 5, 1), nxt.expand(3, 5, 1), done.expand(3, 5, 1), ids.expand(3, 5))
+    assert batched.tolist() == [want] * 3
+    first = F.successor_cuts(obs.T.unsqueeze(-1), nxt.T.unsqueeze(-1), done.T.unsqueeze(-1), time_dim=-2)
+    assert first.shape == (1, 5, 1)
+    with pytest.raises(ValueError, match="done must have shape"):
+        F.successor_cuts(obs, nxt, done[:-1])
+
+
+def test_a_random_sample_gets_each_transitions_one_step_targets():
+    # TD(λ) over a shuffled batch, cut wherever the next row is not the successor, equals TD(0)
+    gen = torch.Generator().manual_seed(0)
+    n, d = 12, 3
+    obs, nxt = torch.randn(n, d, generator=gen), torch.randn(n, d, generator=gen)
+    g, rho, jac = (
+        torch.randn(n, d, generator=gen),
+        torch.randn(n, d, generator=gen),
+        torch.randn(n, d, d, generator=gen),
+    )
+    value, reward = torch.randn(n, 1, generator=gen), torch.randn(n, 1, generator=gen)
+    done = term = torch.zeros(n, 1, dtype=torch.bool)
+    cut = done | F.successor_cuts(obs, nxt, done)
+    assert cut[:-1].all()
+    v = F.td_lambda_value_estimate(0.8, 0.7, value, reward, cut, term)
+    s = F.td_lambda_slope_estimate(0.8, 0.7, g, rho, jac, cut, term)
+    torch.testing.assert_close(v, reward + 0.8 * value)
+    torch.testing.assert_close(s, rho + 0.8 * (g.unsqueeze(-2) @ jac).squeeze(-2))
+
+
+def test_model_explanation_matches_torch_func_per_sample():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4 + 3, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5))
+
+    def model(s, a):  # any (observation, action) -> (next observation, reward)
+        out = net(torch.cat([s, torch.eye(3)[a]], -1))
+        return s + out[..., :4], out[..., 4:]
+
+    obs, act = torch.randn(2, 6, 4), torch.randint(3, (2, 6))
+    pred, rew, jac, rho = F.model_explanation(model, obs, act)
+    assert pred.shape == (2, 6, 4) and rew.shape == (2, 6, 1) and jac.shape == (2, 6, 4, 4) and rho.shape == (2, 6, 4)
+    flat_obs, flat_act = obs.reshape(-1, 4), act.reshape(-1)
+    one = lambda s, a: torch.cat(model(s[None], a[None]), -1)[0]  # noqa: E731
+    full = torch.func.vmap(torch.func.jacrev(one))(flat_obs, flat_act)  # [N, d + 1, d], reverse mode
+    torch.testing.assert_close(jac.reshape(-1, 4, 4), full[:, :4])
+    torch.testing.assert_close(rho.reshape(-1, 4), full[:, 4])
+    want_pred, want_rew = model(obs, act)
+    torch.testing.assert_close(pred, want_pred)
+    torch.testing.assert_close(rew, want_rew)
+    # a linear model's Jacobian is its matrix
+    A, w = torch.randn(4, 4), torch.randn(4)
+    _, _, jac, rho = F.model_explanation(lambda s, a: (s @ A.T, (s @ w)[..., None]), obs, act)
+    torch.testing.assert_close(jac, A.expand(2, 6, 4, 4))
+    torch.testing.assert_close(rho, w.expand(2, 6, 4))
+    with pytest.raises(ValueError, match="must return next observations"):
+        F.model_explanation(lambda s, a: (s[..., :2], s[..., :1]), obs, act)
+
+
+def test_input_gradient_equals_reverse_mode_and_trains_alike():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1))
+    obs = torch.randn(5, 4)
+    q, slope = F.input_gradient(net, obs)
+    s = obs.clone().requires_grad_(True)
+    (want,) = torch.autograd.grad(net(s).sum(), s, create_graph=True)
+    torch.testing.assert_close(q, net(obs))
+    torch.testing.assert_close(slope, want)
+    params = [net[0].weight, net[0].bias, net[2].weight]  # the slope does not depend on the last bias
+    forward = torch.autograd.grad(slope.square().sum(), params)
+    backward = torch.autograd.grad(want.square().sum(), params)
+    for a, b in zip(forward, backward):
+        torch.testing.assert_close(a, b)

@@ -147,12 +147,13 @@ def test_as_value_network_of_the_estimator_uses_its_own_gradients():
     T = 5
     done = torch.zeros(T, 1, dtype=torch.bool)
     done[-1] = True
+    states = torch.randn(T + 1, 4)  # one trajectory s_0 .. s_T
     td = TensorDict(
         {
-            "observation": torch.randn(T, 4),
+            "observation": states[:-1],
             keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
             keys.REWARD_GRADIENT: torch.randn(T, 4),
-            "next": {"observation": torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+            "next": {"observation": states[1:], "reward": torch.randn(T, 1), "done": done, "terminated": done},
         },
         batch_size=[T],
     )
@@ -303,3 +304,56 @@ def test_fitted_td_values_only_stays_within_the_rewards(task_transitions, k):
 def test_fitted_td_values_only_unbounded_runs_away(task_transitions):
     # what the bound prevents (and what the previous learner did): a local regression extrapolates
     assert fitted_td_peak(task_transitions, 3, bounded=False, stop_above=2.0) > 2.0
+
+
+# ------------------------------------------------------------- the training step, in the library
+
+
+def explained_episodes(n=3, T=5, seed=0):
+    """``n`` terminal episodes back to back, each a trajectory, with explanations and weights."""
+    gen = torch.Generator().manual_seed(seed)
+    parts = []
+    for e in range(n):
+        states = torch.randn(T + 1, 4, generator=gen)
+        done = torch.zeros(T, 1, dtype=torch.bool)
+        done[-1] = True
+        parts.append(
+            TensorDict(
+                {
+                    "observation": states[:-1],
+                    "action": torch.nn.functional.one_hot(torch.randint(3, (T,), generator=gen), 3),
+                    keys.MODEL_JACOBIAN: torch.randn(T, 4, 4, generator=gen) * 0.3,
+                    keys.REWARD_GRADIENT: torch.randn(T, 4, generator=gen),
+                    keys.SLOPE_WEIGHT: torch.rand(T, 1, generator=gen),
+                    keys.TRAJ_IDS: torch.full((T,), e),
+                    "next": {"observation": states[1:], "reward": torch.randn(T, 1, generator=gen), "done": done,
+                             "terminated": done},
+                },
+                [T],
+            )
+        )  # fmt: skip
+    return torch.cat(parts)
+
+
+def test_the_replay_step_trains_the_paper_learner_from_the_library_alone():
+    from ebnn_rl import LocalQuadraticReplay
+
+    episodes = explained_episodes()
+    q = LocalQuadraticQ(4, 3, neighbours=3, inductive_neighbours=5)
+    replay = LocalQuadraticReplay(q, gamma=0.8, lmbda=0.7)
+    for stored in (5, 10, 15):  # episodes arrive one by one; every stored transition is replayed
+        out = replay(episodes[:stored].clone(), sweeps=2)
+        torch.testing.assert_close(q.states, episodes["observation"][:stored])
+        # the memory holds the targets of the last sweep: those of the Q fitted by the sweep before
+        torch.testing.assert_close(q.values, out[keys.VALUE_TARGET].squeeze(-1))
+        torch.testing.assert_close(q.slopes, out[keys.SLOPE_TARGET])
+        torch.testing.assert_close(q.weights, episodes[keys.SLOPE_WEIGHT][:stored].squeeze(-1))
+    # one more sweep by hand: the estimator under the current Q, then the memory re-targeted
+    want = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q.as_value_network())(episodes.clone())
+    replay(episodes.clone())
+    torch.testing.assert_close(q.values, want[keys.VALUE_TARGET].squeeze(-1))
+    torch.testing.assert_close(q.action_values(episodes["observation"]), q.evaluate(episodes["observation"])[0])
+    with pytest.raises(ValueError, match="not the first 15"):
+        replay(episodes[5:].clone())  # another order: refused, not silently re-targeted
+    with pytest.raises(TypeError, match="LocalQuadraticQ"):
+        LocalQuadraticReplay(torch.nn.Linear(4, 3))

@@ -46,14 +46,15 @@ def explained_episode(T=5, observation="observation") -> TensorDict:
     """One terminal episode with its explanation (Jacobians, reward slopes, slope weights)."""
     done = torch.zeros(T, 1, dtype=torch.bool)
     done[-1] = True
+    states = torch.randn(T + 1, 4)  # s_0 .. s_T
     return TensorDict(
         {
-            observation: torch.randn(T, 4),
+            observation: states[:-1],
             "action": torch.nn.functional.one_hot(torch.arange(T) % 5, 5),
             keys.MODEL_JACOBIAN: torch.randn(T, 4, 4),
             keys.REWARD_GRADIENT: torch.randn(T, 4),
             keys.SLOPE_WEIGHT: torch.rand(T, 1),
-            "next": {observation: torch.randn(T, 4), "reward": torch.randn(T, 1), "done": done, "terminated": done},
+            "next": {observation: states[1:], "reward": torch.randn(T, 1), "done": done, "terminated": done},
         },
         batch_size=[T],
     )
@@ -167,13 +168,15 @@ def test_targets_come_from_the_target_network():
     with torch.no_grad():
         for p in loss.value_network_params.values(True, True):
             p.add_(0.5)  # the online network moves; the targets must not
-    loss(td)
-    expected = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=target_net).estimate(td.clone())
-    torch.testing.assert_close(td[keys.VALUE_TARGET], expected[0])
-    torch.testing.assert_close(td[keys.SLOPE_TARGET], expected[1])
+    expected = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=target_net)(td.clone())
+    online = copy.deepcopy(loss.value_network)
+    loss.value_network_params.data.to_module(online)  # the moved parameters, as a plain network
+    want = given_loss(online, delay_value=False)(expected)
+    got = loss(td)
+    torch.testing.assert_close(got["loss_value"], want["loss_value"])
+    torch.testing.assert_close(got["loss_slope"], want["loss_slope"])
     SoftUpdate(loss, tau=1.0).step()  # now the target network is the online one
-    loss(td)
-    assert not torch.allclose(td[keys.VALUE_TARGET], expected[0])
+    assert not torch.allclose(loss(td)["loss_value"], want["loss_value"])
 
 
 def test_bad_input():
@@ -243,3 +246,123 @@ def test_reduction_sum_is_the_mean_times_the_batch():
 def test_an_empty_batch_is_refused_not_a_nan():
     with pytest.raises(ValueError, match="empty batch"):
         given_loss(linear_q(torch.randn(5, 4)))(batch()[:0])
+
+
+# --------------------------------------- TorchRL's loss checklist (pytorch/rl test/objectives)
+
+
+def actor(action_space="one_hot", seed=0):
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5))
+    return QValueActor(net, in_keys=["observation"], action_space=action_space)
+
+
+def test_every_value_estimator_works_or_raises():
+    from torchrl.objectives import ValueEstimators
+    from torchrl.objectives.value import TDLambdaEstimator
+
+    td = explained_episode(T=6)
+    for value_type, lmbda in ((ValueEstimators.TD0, 0.0), (ValueEstimators.TD1, 1.0), (ValueEstimators.TDLambda, 0.3)):
+        loss = EBNNLoss(actor(), delay_value=False)
+        extra = {"lmbda": lmbda} if value_type is ValueEstimators.TDLambda else {}
+        loss.make_value_estimator(value_type, gamma=0.9, **extra)  # DQNLoss's call (main: refused the enum)
+        est = loss.value_estimator
+        assert isinstance(est, TDLambdaSlopeEstimator) and est.lmbda.item() == pytest.approx(lmbda)
+        want = TDLambdaSlopeEstimator(gamma=0.9, lmbda=lmbda, value_network=actor())(td.clone())
+        given = given_loss(actor(), delay_value=False)(want)
+        got = loss(td.clone())
+        torch.testing.assert_close(got["loss_value"], given["loss_value"])
+        torch.testing.assert_close(got["loss_slope"], given["loss_slope"])
+    loss = EBNNLoss(actor())
+    for value_type in (ValueEstimators.GAE, ValueEstimators.VTrace):
+        with pytest.raises(NotImplementedError, match="TD0"):
+            loss.make_value_estimator(value_type)
+    with pytest.raises(ValueError, match="fixes λ"):
+        loss.make_value_estimator(ValueEstimators.TD0, lmbda=0.5)
+    torchrl_td = TDLambdaEstimator(gamma=0.9, lmbda=0.7, value_network=actor())
+    with pytest.raises(TypeError, match="value and slope targets"):  # main: failed later, inside the loss
+        loss.make_value_estimator(torchrl_td)
+
+
+def test_categorical_and_one_hot_actions_give_the_same_loss():
+    td = explained_episode(T=6)
+    one_hot = EBNNLoss(actor("one_hot"), delay_value=False)(td.clone())
+    categorical = td.clone()
+    categorical["action"] = td["action"].argmax(-1)  # TorchRL's Categorical: indices [*B]
+    for space in ("categorical", None):  # declared by the actor, or read from the shape
+        loss = EBNNLoss(actor("categorical"), delay_value=False, action_space=space)
+        assert loss.action_space == "categorical"
+        out = loss(categorical.clone())  # main: "'action' must be one-hot like the action values"
+        torch.testing.assert_close(out["loss_value"], one_hot["loss_value"])
+        torch.testing.assert_close(out["loss_slope"], one_hot["loss_slope"])
+    plain = EBNNLoss(torch.nn.Linear(4, 5), delay_value=False)  # no action space known: by shape
+    assert plain.action_space is None
+    plain(categorical.clone())
+    with pytest.raises(ValueError, match="categorical actions must be integer indices"):
+        EBNNLoss(actor("categorical"), delay_value=False)(td.clone())
+
+
+def test_unknown_keys_raise_and_the_input_is_not_mutated():
+    loss = EBNNLoss(actor(), delay_value=False)
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(no_such_key="x")
+    td = explained_episode(T=6)
+    before = td.clone()
+    loss(td)
+    assert set(td.keys(True, True)) == set(before.keys(True, True)) | {"td_error"}  # the priority, as DQNLoss
+    assert (td.exclude("td_error") == before).all()
+
+
+def test_gradients_reach_the_network_and_the_target_stays_frozen():
+    loss = EBNNLoss(actor(), slope_coef=1.0, delay_value=True)
+    target_before = loss.target_value_network_params.clone()
+    out = loss(explained_episode(T=6))
+    (out["loss_value"] + out["loss_slope"]).backward()
+    for name, p in loss.value_network_params.items(True, True):
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    assert not any(p.requires_grad for p in loss.target_value_network_params.values(True, True))
+    torch.optim.SGD(loss.parameters(), lr=0.1).step()
+    assert (loss.target_value_network_params == target_before).all()
+
+
+def test_state_dict_round_trip():
+    a, b = EBNNLoss(actor(seed=0), slope_coef=0.3), EBNNLoss(actor(seed=1), slope_coef=2.0)
+    b.load_state_dict(a.state_dict())
+    td = explained_episode(T=6)
+    for key in ("loss_value", "loss_slope"):
+        torch.testing.assert_close(a(td.clone())[key], b(td.clone())[key])
+    assert b.slope_coef.item() == pytest.approx(0.3)
+
+
+def test_reduction_modes():
+    td = explained_episode(T=6)
+    per_step = EBNNLoss(actor(), delay_value=False, reduction="none")(td.clone())
+    assert per_step["loss_value"].shape == per_step["loss_slope"].shape == (6,)
+    for reduction, reduce in (("mean", torch.mean), ("sum", torch.sum)):
+        out = EBNNLoss(actor(), delay_value=False, reduction=reduction)(td.clone())
+        torch.testing.assert_close(out["loss_value"], reduce(per_step["loss_value"]))
+        torch.testing.assert_close(out["loss_slope"], reduce(per_step["loss_slope"]))
+
+
+def test_weighting_none_needs_no_theory():
+    td = explained_episode(T=6).exclude(keys.MODEL_JACOBIAN, keys.REWARD_GRADIENT, keys.SLOPE_WEIGHT)
+    loss = EBNNLoss(actor(), weighting="none", delay_value=False)  # main: KeyError model_jacobian
+    out = loss(td)
+    assert keys.MODEL_JACOBIAN not in loss.in_keys and out["loss_slope"].item() == 0
+    values_only = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=actor(), slopes=False)(td.clone())
+    assert keys.SLOPE_TARGET not in values_only.keys(True)
+    torch.testing.assert_close(out["value_error"], (actor()(td.clone())["action_value"].gather(
+        -1, td["action"].argmax(-1, keepdim=True)) - values_only[keys.VALUE_TARGET]).square().mean())  # fmt: skip
+
+
+def test_forward_mode_input_gradient_gives_the_same_loss_and_gradients():
+    td = explained_episode(T=6)
+    grads = {}
+    for mode in ("backward", "forward"):
+        loss = EBNNLoss(actor(), slope_coef=1.0, delay_value=False, input_gradient=mode)
+        out = loss(td.clone())
+        (out["loss_value"] + out["loss_slope"]).backward()
+        grads[mode] = (out["loss_slope"].detach(), [p.grad for p in loss.value_network_params.values(True, True)])
+    torch.testing.assert_close(grads["forward"][0], grads["backward"][0])
+    for a, b in zip(grads["forward"][1], grads["backward"][1]):
+        torch.testing.assert_close(a, b)

@@ -8,13 +8,13 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-from torchrl.envs import Compose
+from torchrl.envs import Compose, SerialEnv
 
 from ebnn_rl import keys
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.models import ActionModels
 from ebnn_rl.objectives import EBNNLoss
-from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer, WholeEpisodes
 from envs.torchrl_env import make_env
 from envs.transitions import collect_transitions
 
@@ -124,3 +124,87 @@ def test_a_batch_cut_mid_episode_is_refused():
     data[keys.TRAJ_IDS] = torch.tensor([0, 0, 0, 1, 1, 1])  # a new trajectory begins where none ended
     with pytest.raises(RuntimeError, match="ends without done"):
         weighting(data)
+
+
+# ------------------------------------------------- the placements of TorchRL's own DQN recipe
+
+
+def collect(num_envs=2, frames_per_batch=30, batches=4, seed=6):
+    """TorchRL's frames-per-batch loop: each batch flattened with ``reshape(-1)``, as the DQN recipe does."""
+    make = (
+        (lambda: make_env(seed=seed)) if num_envs == 1 else (lambda: SerialEnv(num_envs, lambda: make_env(seed=seed)))
+    )
+    collector = Collector(make, None, frames_per_batch=frames_per_batch, total_frames=frames_per_batch * batches)
+    out = [batch for batch in collector]
+    collector.shutdown()
+    return out
+
+
+def ended_episodes(flat):
+    """Each trajectory of ``flat`` that ended, alone, in time order."""
+    ids = flat[keys.TRAJ_IDS]
+    ended = ids[flat["next", "done"].squeeze(-1)].unique().tolist()
+    return [flat[ids == i] for i in ended]
+
+
+def test_frames_per_batch_loop_stores_whole_episodes_equal_each_episode_alone(theory, q_net):
+    batches = collect()
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+    hold = WholeEpisodes(explain(theory))
+    rb.append_transform(hold, invert=True)
+    for batch in batches:
+        rb.extend(batch.reshape(-1))  # main: LOB* refused "an episode runs off the end" on every batch
+    flat = torch.cat([b.reshape(-1) for b in batches])
+    want = reference(theory, q_net, ended_episodes(flat))
+    got = {ep[keys.TRAJ_IDS][0].item(): ep for ep in split_episodes(targets(rb[: len(rb)].exclude("index"), q_net))}
+    assert len(got) == len(want) > 2  # stored as they end: an episode cut by a batch after later ones
+    for w in want:
+        assert_same(got[w[keys.TRAJ_IDS][0].item()], w)
+    assert len(rb) + hold.pending == flat.numel()  # every step stored or held, none lost
+
+
+def test_a_random_sample_gets_each_transitions_own_targets(theory, q_net):
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=64)  # TorchRL's RandomSampler
+    rb.append_transform(WholeEpisodes(explain(theory)), invert=True)
+    for batch in collect(num_envs=1, frames_per_batch=100):
+        rb.extend(batch.reshape(-1))
+    sample = rb.sample()
+    loss = EBNNLoss(q_net, delay_value=False)
+    out = loss(sample.clone())
+    shuffled = loss(sample[torch.randperm(len(sample), generator=torch.Generator().manual_seed(0))])
+    # main: shuffling moved the same transitions' targets by up to 0.67, so the loss moved too
+    torch.testing.assert_close(shuffled["loss_value"], out["loss_value"])
+    torch.testing.assert_close(shuffled["loss_slope"], out["loss_slope"])
+    got = targets(sample.clone(), q_net)
+    for i in range(0, len(sample), 7):  # each transition's targets: the same as that transition alone, TD(0)
+        alone = targets(sample[i : i + 1].clone(), q_net)
+        torch.testing.assert_close(got[i : i + 1][keys.VALUE_TARGET], alone[keys.VALUE_TARGET])
+        torch.testing.assert_close(got[i : i + 1][keys.SLOPE_TARGET], alone[keys.SLOPE_TARGET])
+
+
+def test_a_batch_flattened_across_envs_is_cut_at_each_seam(theory, q_net):
+    batch = collect(num_envs=2, frames_per_batch=40, batches=1)[0]  # [2 envs, 20 steps]
+    assert not batch["next", "done"][0, -1].item(), "env 0's last step should be cut by frames_per_batch"
+    explainer = Compose(ModelJacobianExplainer(theory, max_prediction_error=0.5), AccuracyWeighting("uniform"))
+    per_env = targets(explainer(batch.clone()), q_net)  # each row alone: its last step is a cut
+    flat = targets(explainer(batch.reshape(-1).clone()), q_net)
+    # main: env 0's cut last step chained to env 1's first (|ΔQ̂| up to 0.56 before the seam)
+    assert_same(flat, per_env.reshape(-1))
+
+
+def test_priority_weights_of_a_sample_weight_the_loss(theory, q_net):
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=32)
+    rb.append_transform(WholeEpisodes(explain(theory)), invert=True)
+    for batch in collect(num_envs=1, frames_per_batch=100, batches=2):
+        rb.extend(batch.reshape(-1))
+    sample = rb.sample()
+    # injected importance weights, as TorchRL's prioritized samplers write them (their compiled
+    # extension does not load against this project's torch: README)
+    sample["priority_weight"] = torch.rand(len(sample), generator=torch.Generator().manual_seed(1))
+    per_step = EBNNLoss(q_net, delay_value=False, reduction="none")(sample.exclude("priority_weight"))
+    out = EBNNLoss(q_net, delay_value=False)(sample)
+    w = sample["priority_weight"]
+    torch.testing.assert_close(out["loss_value"], (w * per_step["loss_value"]).sum() / w.sum())
+    torch.testing.assert_close(out["loss_slope"], (w * per_step["loss_slope"]).sum() / w.sum())
+    # the priority written back is each step's whole loss, value and slope terms
+    torch.testing.assert_close(sample["td_error"].squeeze(-1), per_step["loss_value"] + per_step["loss_slope"])

@@ -149,3 +149,21 @@ def test_bad_settings_are_named():
         DynaImagination(dynamics, q_toward([0, 0]), rollouts=1, horizon=2, num_actions=A, terminal_reward=0)
     with pytest.raises(ValueError, match="starts"):
         DynaImagination(dynamics, q_toward([0, 0]), rollouts=1, horizon=2, num_actions=A)(torch.zeros(0, 2), 0.1, 0)
+
+
+def test_the_documented_lookahead_over_a_theory_and_the_local_quadratic_q():
+    # docs/library.md: LookaheadPolicy(theory, q.action_values, depth=2, gamma=0.8, num_actions=5)
+    from ebnn_rl import ActionModels, LocalQuadraticQ
+
+    torch.manual_seed(0)
+    theory = ActionModels(4, 5, 12, angle_dims=(1, 3))
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3))
+    obs = torch.rand(6, 4)
+    q.add(obs, torch.arange(6) % 5, torch.randn(6, 1), torch.randn(6, 4), torch.ones(6, 1))
+    policy = LookaheadPolicy(theory, q.action_values, depth=2, gamma=0.8, num_actions=5)
+    out = policy(TensorDict(observation=obs, batch_size=[6]))
+    torch.testing.assert_close(out["action_value"], lookahead_action_values(theory, q.action_values, obs, 2,
+                                                                             gamma=0.8, num_actions=5))  # fmt: skip
+    assert (out["action"].sum(-1) == 1).all()
+    flat = LookaheadPolicy(theory, q.action_values, depth=0, gamma=0.8, num_actions=5)
+    torch.testing.assert_close(flat.values(obs), q.evaluate(obs)[0])  # depth 0: the Q itself

@@ -230,3 +230,42 @@ def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(t
     assert imagined.any() and (~imagined).any()
     assert (ids[~imagined] % 4 == 0).all() and set(ids[~imagined].unique().tolist()) == {4, 8, 12, 16, 20, 24}
     assert (ids[imagined] % 4 != 0).all() and (ids.diff() >= 0).all()  # 3 imagined after each real episode
+
+
+def run_recipe(script, *overrides):
+    cmd = [sys.executable, str(ROOT / "recipes" / script), *overrides]
+    return subprocess.run(cmd, env=dict(os.environ, MUJOCO_GL="disable"), cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "overrides, name",
+    [
+        (["collector.num_envs=2"], "EBNN"),  # a SerialEnv's [envs, T] batches, flattened by the loop
+        (["buffer.sampler=slice"], "EBNN"),
+        (["ebnn.enabled=false"], "DQN"),  # TorchRL's own DQN, the same loop
+    ],
+)
+def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, overrides, name):
+    theory = [o.replace("theory_size", "ebnn.theory_size") for o in THEORY]
+    out = run_recipe(
+        "dqn_ebnn.py", f"hydra.run.dir={tmp_path}", f"theory.dir={theory_dir}", *theory, "collector.total_frames=600",
+        "collector.init_random_frames=100", "loss.num_updates=3", "logger.test_interval=300",
+        "logger.num_test_episodes=5", *overrides,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"{name}: success" in out.stdout and "after 600 frames" in out.stdout  # len(collector) frame batches
+    (success,) = tmp_path.glob("*/scalars/eval/success_rate.csv")  # TorchRL's CSV logger
+    assert len(success.read_text().splitlines()) == 2  # evaluated at 300 frames and at the end
+
+
+def test_pretraining_a_few_theories_does_not_replace_the_committed_fig3c(tmp_path, theory_dir):
+    (tmp_path / "fig3c.csv").write_text("examples_per_action\n5\n13\n")
+    args = [f"theory.dir={theory_dir}", *THEORY[:3], "theory.sizes=[80]", f"results_dir={tmp_path}", "progress=false",
+            f"hydra.run.dir={tmp_path / 'hydra'}"]  # fmt: skip
+    out = run_recipe("pretrain_domain_theories.py", *args)
+    assert out.returncode != 0 and "overwrite=true" in out.stderr  # main: the table became one row
+    assert (tmp_path / "fig3c.csv").read_text() == "examples_per_action\n5\n13\n"
+    out = run_recipe("pretrain_domain_theories.py", *args, "overwrite=true")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "fig3c.csv").read_text().splitlines()[1].startswith("80,")

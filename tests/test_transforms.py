@@ -14,7 +14,7 @@ from torchrl.envs import Compose, StepCounter, TransformedEnv
 from ebnn_rl import functional as F
 from ebnn_rl import keys
 from ebnn_rl.models import ActionModels
-from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer, WholeEpisodes
 from envs.torchrl_env import make_env
 from envs.transitions import collect_transitions
 
@@ -152,8 +152,8 @@ def test_bad_input(theory, episodes):
         explainer(theory, max_prediction_error=-1.0)
     with pytest.raises(ValueError, match="state_scale"):
         explainer(theory, state_scale=torch.tensor([1.0, 0.0, 1.0, 1.0]))
-    with pytest.raises(TypeError, match="ActionModels"):
-        ModelJacobianExplainer(torch.nn.Linear(4, 4), max_prediction_error=1.0)
+    with pytest.raises(TypeError, match="ActionModels or a model"):
+        ModelJacobianExplainer("theory.pt", max_prediction_error=1.0)
     with pytest.raises(ValueError, match="last dim 4"):
         explainer(theory)(
             TensorDict(observation=torch.zeros(2, 3), action=torch.zeros(2, 5), batch_size=[2]).set(
@@ -165,3 +165,82 @@ def test_bad_input(theory, episodes):
 def test_an_empty_batch_gives_empty_explanations_and_weights(theory, episodes):
     td = Compose(explainer(theory), AccuracyWeighting("lob"))(episodes[:0].clone())
     assert td[keys.MODEL_JACOBIAN].shape == (0, 4, 4) and td[keys.SLOPE_WEIGHT].shape == (0, 1)
+
+
+# ------------------------------------------------------ any model, constant weights, WholeEpisodes
+
+
+def test_any_model_is_explained_by_torch_func_as_the_closed_form(theory, episodes):
+    # the planners' interface, model(observation, action) -> (next_observation, reward)
+    generic = ModelJacobianExplainer(lambda s, a: theory(s, a), max_prediction_error=0.5, angle_dims=(1, 3))
+    got, want = generic(episodes.clone()), explainer(theory)(episodes.clone())
+    for key in keys.EXPLANATION:
+        torch.testing.assert_close(got[key], want[key], atol=1e-5, rtol=1e-4)
+    # a model with a known Jacobian: s' = A s, r̂ = w·s
+    A, w = torch.randn(4, 4), torch.randn(4)
+    linear = ModelJacobianExplainer(lambda s, a: (s @ A.T, (s @ w)[..., None]), max_prediction_error=1.0)
+    out = linear(episodes.clone())
+    torch.testing.assert_close(out[keys.MODEL_JACOBIAN], A.expand(len(episodes), 4, 4))
+    torch.testing.assert_close(out[keys.REWARD_GRADIENT], w.expand(len(episodes), 4))
+
+
+@pytest.mark.parametrize("mode, value", [("uniform", 1.0), ("none", 0.0)])
+def test_constant_weights_need_no_explanation(episodes, mode, value):
+    out = AccuracyWeighting(mode)(episodes.clone())  # main: KeyError ('ebnn', 'accuracy')
+    assert out[keys.SLOPE_WEIGHT].shape == (len(episodes), 1) and (out[keys.SLOPE_WEIGHT] == value).all()
+
+
+def test_every_transform_is_refused_in_a_serial_and_a_parallel_env(theory):
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    for transform in (lambda: explainer(theory), AccuracyWeighting, WholeEpisodes):
+        for batched in (SerialEnv, ParallelEnv):
+            env = batched(2, lambda: make_env(seed=0))
+            with pytest.raises(RuntimeError, match="env"):
+                TransformedEnv(env, transform()).rollout(3)
+            if not env.is_closed:
+                env.close()
+
+
+def flat_stream(batches):
+    return torch.cat([b.reshape(-1) for b in batches])
+
+
+def test_whole_episodes_holds_each_trajectory_until_it_ends():
+    torch.manual_seed(0)  # the random policy's actions: data whose last episode has not ended
+    collector = Collector(lambda: make_env(seed=7), None, frames_per_batch=25, total_frames=100)
+    batches = list(collector)
+    collector.shutdown()
+    hold, out = WholeEpisodes(), []
+    for batch in batches:
+        released = hold(batch)
+        if released is not None:
+            out.append(released)
+            assert released["next", "done"][-1].item()  # whole episodes only
+    stored = torch.cat(out)
+    ids = stored[keys.TRAJ_IDS]
+    flat = flat_stream(batches)
+    for i in ids.unique().tolist():  # each ended trajectory whole, in time order
+        assert (stored[ids == i] == flat[flat[keys.TRAJ_IDS] == i]).all()
+    unfinished = flat[~torch.isin(flat[keys.TRAJ_IDS], ids)]
+    assert hold.pending == len(unfinished) > 0 and not unfinished["next", "done"].any()
+    # the held steps are part of the state dict: a restored holder releases the same episode
+    restored = WholeEpisodes()
+    restored.load_state_dict(hold.state_dict())
+    assert restored.pending == hold.pending
+    done = unfinished[-1:].clone()
+    done["next", "done"][:] = True
+    torch.testing.assert_close(restored(done.clone())["observation"], hold(done.clone())["observation"])
+
+
+def test_whole_episodes_of_a_padded_batch_and_bad_input():
+    collector = Collector(lambda: make_env(seed=8), None, frames_per_batch=60, trajs_per_batch=3, total_frames=-1)
+    padded = next(iter(collector))  # [3, T] padded, ("collector", "mask")
+    collector.shutdown()
+    mask = padded[keys.COLLECTOR_MASK]
+    out = WholeEpisodes()(padded)
+    assert len(out) == mask.sum() and keys.COLLECTOR_MASK not in out.keys(True)
+    with pytest.raises(KeyError, match="traj_ids"):
+        WholeEpisodes()(padded.exclude(keys.TRAJ_IDS))
+    with pytest.raises(TypeError, match="Transform or callable"):
+        WholeEpisodes("explain")

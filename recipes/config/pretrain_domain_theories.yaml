@@ -1,10 +1,11 @@
 # Train the nine domain theories and write recipes/results/fig3c.{csv,png}.
-#   python recipes/pretrain_domain_theories.py [theory.sizes=[5,80,1286]] [overwrite=true]
+#   python recipes/pretrain_domain_theories.py [theory.sizes=[5,80,1286]] [overwrite=true] [retrain=true]
 defaults:
   - task: navigation
   - theory: default
   - _self_
-overwrite: false     # retrain theories that already exist in theory.dir
+overwrite: false     # replace the Fig. 3c (fig3c.csv/.png) in results_dir; refused without it
+retrain: false       # retrain theories that already exist in theory.dir
 results_dir: recipes/results
 progress: true
 hydra:
