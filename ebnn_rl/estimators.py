@@ -34,9 +34,13 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
     ``("next", "observation")`` equals the next step's ``observation`` and the trajectory ids,
     where present, agree); everywhere else, and at the end of the data, the return is cut and
     bootstrapped from ``V(s_{t+1})``. So a ``[slices, T]`` sample from ``SliceSampler`` gets TD(λ)
-    targets over each slice, a ``RandomSampler`` sample gets exactly the TD(0) targets (every
-    step a cut), and a batch of several envs flattened with ``reshape(-1)`` is cut at each seam
-    instead of chaining one env's last step to the next env's first.
+    targets over each slice, and a batch of several envs flattened with ``reshape(-1)`` is cut at
+    each seam instead of chaining one env's last step to the next env's first. A
+    ``RandomSampler`` sample gets each transition's one-step target, except where the sample
+    happens to hold a transition right before its own successor: those two chain, as in a slice
+    (a λ-return over a true piece of trajectory, so right, but not independent of the sample's
+    order). With ``lmbda=0`` (``ValueEstimators.TD0``, ``DQNLoss``'s default) every target is
+    the one-step one whatever the order.
 
     Args:
         gamma: discount ``γ`` (paper: 0.8).

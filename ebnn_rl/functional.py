@@ -265,8 +265,11 @@ def input_gradient(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 
 
 def _basis(like: torch.Tensor, j: int) -> torch.Tensor:
-    """``e_j`` at every sample: ``[*B, d]``, the state-entry basis vector ``j`` broadcast."""
-    return torch.eye(like.shape[-1], dtype=like.dtype, device=like.device)[j].expand_as(like)
+    """``e_j`` at every sample: ``[*B, d]``, the state-entry basis vector ``j``. Contiguous: a
+    broadcast view of ``eye[j]`` fails under ``torch.compile`` with dynamic shapes (a slice
+    sampler's batches), whose forward-mode tangents must not carry a storage offset."""
+    e = torch.arange(like.shape[-1], device=like.device) == j
+    return e.to(like.dtype).expand(like.shape).contiguous()
 
 
 def td_lambda_value_estimate(

@@ -34,9 +34,10 @@ class EBNNLoss(LossModule):
     and ``∇̂`` come from the value estimator (default:
     :class:`~ebnn_rl.estimators.TDLambdaSlopeEstimator` with the paper's ``γ = 0.8``,
     ``λ = 0.7``; change it with :meth:`make_value_estimator`) under the target network; they are
-    constants. Any batch is right: a ``[slices, T]`` ``SliceSampler`` sample gets TD(λ) targets
-    along each slice, a ``RandomSampler`` sample the TD(0) targets of each transition (the
-    estimator cuts the return wherever the next step in the data is not the successor).
+    constants. Any batch is right: the estimator cuts the return wherever the next step in the
+    data is not the successor, so a ``[slices, T]`` ``SliceSampler`` sample gets TD(λ) targets
+    along each slice and a ``RandomSampler`` sample one-step targets (exactly so, whatever the
+    order, with ``ValueEstimators.TD0``, the estimator a random sampler calls for).
 
     ``∂Q/∂s`` at ``s_t`` is taken by double backward in eager mode; under ``torch.compile``
     (whose aot_autograd has no double backward) by forward mode, one ``torch.func.jvp`` per state

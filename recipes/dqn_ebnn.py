@@ -136,7 +136,10 @@ def main(cfg: DictConfig):
         explain = Compose(explainer, AccuracyWeighting(cfg.ebnn.weighting))
         replay_buffer.append_transform(WholeEpisodes(explain), invert=True)  # each episode whole, when it ends
         loss_module = EBNNLoss(model, slope_coef=cfg.ebnn.slope_coef, weighting=cfg.ebnn.weighting, delay_value=True)
-        loss_module.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)
+        if cfg.buffer.sampler == "slice":  # trajectory pieces: TD(λ) along each
+            loss_module.make_value_estimator(ValueEstimators.TDLambda, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)
+        else:  # single transitions: their one-step targets, as DQNLoss's default
+            loss_module.make_value_estimator(ValueEstimators.TD0, gamma=cfg.loss.gamma)
     else:
         loss_module = DQNLoss(value_network=model, loss_function="l2", delay_value=True)
         loss_module.make_value_estimator(gamma=cfg.loss.gamma)

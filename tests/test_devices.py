@@ -115,14 +115,16 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
         )
         loss = EBNNLoss(net, weighting=weighting, delay_value=False)
         loss.make_value_estimator(PrecomputedTargets())
-        grads = []
-        for fn in (torch.compile(loss), loss):  # inductor, then eager
-            out = fn(td.clone())
-            loss.zero_grad()
-            (out["loss_value"] + out["loss_slope"]).backward()
-            grads.append((out, [p.grad.clone() for p in loss.parameters()]))
-        (out, compiled), (ref, eager) = grads
-        torch.testing.assert_close(out["loss_value"], ref["loss_value"])
-        torch.testing.assert_close(out["loss_slope"], ref["loss_slope"])
-        for a, b in zip(compiled, eager):
-            torch.testing.assert_close(a, b)
+        compiled_loss = torch.compile(loss)
+        for batch in (td, td[:5]):  # a second size recompiles with dynamic shapes (a slice sampler's batches)
+            grads = []
+            for fn in (compiled_loss, loss):  # inductor, then eager
+                out = fn(batch.clone())
+                loss.zero_grad()
+                (out["loss_value"] + out["loss_slope"]).backward()
+                grads.append((out, [p.grad.clone() for p in loss.parameters()]))
+            (out, compiled), (ref, eager) = grads
+            torch.testing.assert_close(out["loss_value"], ref["loss_value"])
+            torch.testing.assert_close(out["loss_slope"], ref["loss_slope"])
+            for a, b in zip(compiled, eager):
+                torch.testing.assert_close(a, b)

@@ -161,25 +161,43 @@ def test_frames_per_batch_loop_stores_whole_episodes_equal_each_episode_alone(th
     for w in want:
         assert_same(got[w[keys.TRAJ_IDS][0].item()], w)
     assert len(rb) + hold.pending == flat.numel()  # every step stored or held, none lost
+    # ... through to the loss: the stored episodes' loss is that of the episodes alone
+    stored_loss = EBNNLoss(q_net, delay_value=False)(rb[: len(rb)].exclude("index"))
+    alone = EBNNLoss(q_net, delay_value=False)(torch.cat([explain(theory)(ep.clone()) for ep in ended_episodes(flat)]))
+    for key in ("loss_value", "loss_slope"):
+        torch.testing.assert_close(stored_loss[key], alone[key])
 
 
 def test_a_random_sample_gets_each_transitions_own_targets(theory, q_net):
+    from torchrl.objectives import ValueEstimators
+
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=64)  # TorchRL's RandomSampler
     rb.append_transform(WholeEpisodes(explain(theory)), invert=True)
     for batch in collect(num_envs=1, frames_per_batch=100):
         rb.extend(batch.reshape(-1))
     sample = rb.sample()
-    loss = EBNNLoss(q_net, delay_value=False)
-    out = loss(sample.clone())
-    shuffled = loss(sample[torch.randperm(len(sample), generator=torch.Generator().manual_seed(0))])
-    # main: shuffling moved the same transitions' targets by up to 0.67, so the loss moved too
+    storage = rb[: len(rb)].exclude("index")
+    successor = storage[1:][~storage["next", "done"][:-1].squeeze(-1)]  # a transition's own next one
+    first = storage[:-1][~storage["next", "done"][:-1].squeeze(-1)][:1]
+    sample = torch.cat([first, successor[:1], sample.exclude("index")])  # rows 0 -> 1: a true piece of trajectory
+    perm = torch.randperm(len(sample), generator=torch.Generator().manual_seed(0))
+    # TD(0), a random sampler's estimator: the loss does not depend on the sample's order
+    loss = EBNNLoss(q_net, delay_value=False).make_value_estimator(ValueEstimators.TD0)
+    out, shuffled = loss(sample.clone()), loss(sample[perm].clone())
     torch.testing.assert_close(shuffled["loss_value"], out["loss_value"])
     torch.testing.assert_close(shuffled["loss_slope"], out["loss_slope"])
+    # TD(λ): each transition's own one-step targets wherever the next row is not its successor
+    # (main: chained across the whole sample, so shuffling moved the same targets by up to 1.1)
     got = targets(sample.clone(), q_net)
-    for i in range(0, len(sample), 7):  # each transition's targets: the same as that transition alone, TD(0)
+    for i in range(1, len(sample), 5):
         alone = targets(sample[i : i + 1].clone(), q_net)
         torch.testing.assert_close(got[i : i + 1][keys.VALUE_TARGET], alone[keys.VALUE_TARGET])
         torch.testing.assert_close(got[i : i + 1][keys.SLOPE_TARGET], alone[keys.SLOPE_TARGET])
+    # ... and the λ-return of that true piece where a transition is followed by its successor
+    piece = targets(sample[:2].clone(), q_net)
+    torch.testing.assert_close(got[:1][keys.VALUE_TARGET], piece[:1][keys.VALUE_TARGET])
+    torch.testing.assert_close(got[:1][keys.SLOPE_TARGET], piece[:1][keys.SLOPE_TARGET])
+    assert not torch.allclose(piece[:1][keys.VALUE_TARGET], targets(sample[:1].clone(), q_net)[keys.VALUE_TARGET])
 
 
 def test_a_batch_flattened_across_envs_is_cut_at_each_seam(theory, q_net):
@@ -190,6 +208,8 @@ def test_a_batch_flattened_across_envs_is_cut_at_each_seam(theory, q_net):
     flat = targets(explainer(batch.reshape(-1).clone()), q_net)
     # main: env 0's cut last step chained to env 1's first (|ΔQ̂| up to 0.56 before the seam)
     assert_same(flat, per_env.reshape(-1))
+    loss = EBNNLoss(q_net, weighting="uniform", delay_value=False)
+    torch.testing.assert_close(loss(explainer(batch.reshape(-1).clone()))["loss_slope"], loss(per_env)["loss_slope"])
 
 
 def test_priority_weights_of_a_sample_weight_the_loss(theory, q_net):

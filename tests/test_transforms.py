@@ -244,3 +244,12 @@ def test_whole_episodes_of_a_padded_batch_and_bad_input():
         WholeEpisodes()(padded.exclude(keys.TRAJ_IDS))
     with pytest.raises(TypeError, match="Transform or callable"):
         WholeEpisodes("explain")
+
+
+def test_explainer_state_dict_round_trip(theory, episodes):
+    other = explainer(ActionModels(4, 5, 12, angle_dims=(1, 3)), state_scale=2.0)
+    other.load_state_dict(explainer(theory).state_dict())
+    for key in keys.EXPLANATION:
+        torch.testing.assert_close(other(episodes.clone())[key], explainer(theory)(episodes.clone())[key])
+    with pytest.raises(KeyError, match="no keys"):
+        explainer(theory).set_keys(no_such_key=("ebnn", "x"))

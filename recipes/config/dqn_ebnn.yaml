@@ -27,7 +27,7 @@ collector:
 buffer:
   buffer_size: 10_000
   batch_size: 128
-  sampler: random             # random (TorchRL's default: TD(0) targets per transition) | slice (TD(λ))
+  sampler: random             # random (TorchRL's default; TD(0) targets) | slice (TD(λ) along [16, 8] slices)
   slice_len: 8
   prioritized: false          # TorchRL's prioritized buffer (needs its compiled extension: see README)
 
@@ -45,7 +45,7 @@ optim:
 # loss
 loss:
   gamma: 0.8                  # the paper's γ and λ
-  lmbda: 0.7
+  lmbda: 0.7                  # with buffer.sampler=slice
   hard_update_freq: 50
   num_updates: 10
 

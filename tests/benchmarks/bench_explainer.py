@@ -7,7 +7,10 @@ models, side by side in one run.
 
 The models are an untrained 12-hidden-unit theory (speed does not depend on the weights). The
 loop is timed on ``--loop`` transitions and reported per transition. The ``torch.func`` line
-computes the same E1 (prediction and Jacobians) and E2 (accuracy) as the explainer.
+computes the same E1 (prediction and Jacobians) and E2 (accuracy) as the explainer. "any
+model" is the explainer's general path, for a model it has no closed form for: the same theory
+passed as a plain ``model(observation, action)``, its Jacobians by one ``torch.func.jvp`` per
+state entry.
 """
 
 from __future__ import annotations
@@ -69,10 +72,16 @@ def main() -> None:
             a = action[i : i + 1]
             torch.autograd.functional.jacobian(lambda s, a=a: torch.cat(models(s, a), -1), obs[i : i + 1])
 
-    explained = explainer(td.clone(False))  # the two ways agree before either is timed
+    # the explainer's general path: any model(observation, action) -> (next, reward), by jvp
+    generic = ModelJacobianExplainer(lambda s, a: models(s, a), max_prediction_error=1.0, angle_dims=(1, 3))
+
+    explained = explainer(td.clone(False))  # the ways agree before any is timed
     torch.testing.assert_close(torch_func()[:, :4], explained["ebnn", "model_jacobian"], atol=1e-5, rtol=1e-4)
+    jac = generic(td.clone(False))["ebnn", "model_jacobian"]
+    torch.testing.assert_close(jac, explained["ebnn", "model_jacobian"], atol=1e-5, rtol=1e-4)
     rates = {
         "explainer (E1 + E2, batched)": n / timed(lambda: explainer(td.clone(False)), args.repeats),
+        "explainer, any model (jvp)": n / timed(lambda: generic(td.clone(False)), args.repeats),
         "torch.func vmap(jacfwd)": n / timed(torch_func, args.repeats),
         "per-transition autograd loop": args.loop / timed(loop, max(1, args.repeats // 2)),
         "forward pass only": n / timed(forward, args.repeats),

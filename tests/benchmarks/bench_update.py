@@ -50,7 +50,10 @@ def make_update(ebnn: bool, data, theory, batch: int, sampler: str, compile_: bo
         explain = Compose(ModelJacobianExplainer(theory, max_prediction_error=4.0), AccuracyWeighting("lob"))
         rb.append_transform(WholeEpisodes(explain), invert=True)
         loss = EBNNLoss(model, slope_coef=1.0, weighting="lob", delay_value=True)
-        loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.8, lmbda=0.7)
+        if sampler == "slice":
+            loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.8, lmbda=0.7)
+        else:
+            loss.make_value_estimator(ValueEstimators.TD0, gamma=0.8)
     else:
         loss = DQNLoss(value_network=model, loss_function="l2", delay_value=True)
         loss.make_value_estimator(gamma=0.8)
@@ -87,16 +90,18 @@ def main() -> None:
         "EBNN, RandomSampler, TD(0) + slopes": (True, "random"),
         "EBNN, SliceSampler [16, 8], TD(λ) + slopes": (True, "slice"),
     }
+    updates = {
+        (name, compile_): make_update(e, data, theory, args.batch, sampler, compile_)
+        for compile_ in (False, True)
+        for name, (e, sampler) in cases.items()
+    }
+    for update in updates.values():  # compile (and warm up) every update before timing any
+        for _ in range(5):
+            update()
     times = {}
-    for compile_ in (False, True):
-        updates = {name: make_update(e, data, theory, args.batch, s, compile_) for name, (e, s) in cases.items()}
-        for update in updates.values():  # compile (and warm up) every update before timing any
-            for _ in range(3):
-                update()
-        for _ in range(3):  # interleaved rounds: the machine's load falls on every case alike
-            for name, update in updates.items():
-                t = timed(update, args.repeats // 3)
-                times.setdefault((name, compile_), []).append(t)
+    for _ in range(3):  # interleaved rounds: the machine's load falls on every case alike
+        for case, update in updates.items():
+            times.setdefault(case, []).append(timed(update, args.repeats // 3))
     dqn = min(times[("DQN, RandomSampler, TD(0)", False)])
     print(f"batch {args.batch}, {args.threads} threads, {len(data)} stored transitions; best of 3 interleaved rounds")
     print(f"{'update':46s} {'eager ms':>9s} {'compiled ms':>12s} {'eager/DQN':>10s} {'compiled/DQN':>13s}")
