@@ -4,7 +4,8 @@
 # folder, the train / kept / clock helpers and the STUDY_STEPS filter.
 export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1
 out=${STUDY_DIR:-multirun}
-train() { python recipes/train.py -m "$@"; }
+# resume=true: the same command again skips finished runs and resumes killed ones from their checkpoints
+train() { python recipes/train.py -m resume=true "$@"; }
 kept() { python recipes/tuned.py "$1"; }
 clock() { echo "[${study_name:?}] $(date +%T) $*"; }
 steps=" ${STUDY_STEPS:-${default_steps:?}} "

@@ -44,6 +44,11 @@ def run(cfg: DictConfig) -> None:
     checkpoint = run_dir / F.CHECKPOINT
     if cfg.resume and checkpoint.exists():
         state = _resume(checkpoint, cfg, learner, rb, egreedy, env, refinement)
+        if state["episode"] >= cfg.episodes:  # finished: a rerun study skips it, its files untouched
+            if not (run_dir / "timing.json").exists():  # killed between its last checkpoint and this file
+                F.write_timing({**state.get("seconds", {}), "run": state["wall_time_s"]}, run_dir / "timing.json")
+            print(f"finished already: {state['episode']} episodes ({run_dir})", flush=True)
+            return
         print(f"resuming from episode {state['episode']} ({checkpoint})", flush=True)
     elif checkpoint.exists():
         raise FileExistsError(f"{run_dir} holds a run already: pass resume=true to continue it, or another run_dir")

@@ -269,3 +269,33 @@ def test_pretraining_a_few_theories_does_not_replace_the_committed_fig3c(tmp_pat
     out = run_recipe("pretrain_domain_theories.py", *args, "overwrite=true")
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "fig3c.csv").read_text().splitlines()[1].startswith("80,")
+
+
+def test_a_killed_sweep_resumes_with_the_same_command(tmp_path, theory_dir):
+    # the study scripts' train(): a Hydra multirun with resume=true (recipes/study_lib.sh)
+    def sweep(out, wait=True):
+        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "resume=true", "seed=0,1", f"hydra.sweep.dir={out}",
+               f"theory.dir={theory_dir}", "progress=false", *THEORY, "episodes=6", "checkpoint_every=2",
+               "evaluation.eval_every=2", "evaluation.test_starts=20", "logging.rerun=false"]  # fmt: skip
+        env = dict(os.environ, MUJOCO_GL="disable")
+        if not wait:
+            return subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        out = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return out
+
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    sweep(whole)
+    proc = sweep(killed, wait=False)
+    deadline = time.time() + 240
+    while not (killed / "1" / "checkpoint.pt").exists() and time.time() < deadline:  # run 0 done, run 1 going
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    assert not (killed / "1" / "timing.json").exists(), "the sweep finished before it could be killed"
+    first = (killed / "0" / "timing.json").read_bytes()
+    out = sweep(killed)  # the same command again (main: FileExistsError at the first run directory)
+    assert "finished already" in out.stdout and "resuming from episode" in out.stdout
+    assert (killed / "0" / "timing.json").read_bytes() == first  # the finished run was skipped
+    for job in ("0", "1"):
+        assert without_wall_time(metrics(killed / job)) == without_wall_time(metrics(whole / job))
