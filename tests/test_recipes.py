@@ -274,9 +274,10 @@ def test_pretraining_a_few_theories_does_not_replace_the_committed_fig3c(tmp_pat
 def test_a_killed_sweep_resumes_with_the_same_command(tmp_path, theory_dir):
     # the study scripts' train(): a Hydra multirun with resume=true (recipes/study_lib.sh)
     def sweep(out, wait=True):
-        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "resume=true", "seed=0,1", f"hydra.sweep.dir={out}",
-               f"theory.dir={theory_dir}", "progress=false", *THEORY, "episodes=6", "checkpoint_every=2",
-               "evaluation.eval_every=2", "evaluation.test_starts=20", "logging.rerun=false"]  # fmt: skip
+        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "resume=true", "seed=0,1",
+               f"hydra.sweep.dir={out}", f"theory.dir={theory_dir}", "progress=false", *THEORY, "episodes=6",
+               "checkpoint_every=2", "evaluation.eval_every=2", "evaluation.test_starts=20",
+               "logging.rerun=false"]  # fmt: skip
         env = dict(os.environ, MUJOCO_GL="disable")
         if not wait:
             return subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
