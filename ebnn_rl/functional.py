@@ -194,8 +194,9 @@ def successor_cuts(
     may chain step ``t`` to step ``t + 1`` only where ``cut_t`` is ``False``; where it is
     ``True``, the return is cut there (bootstrapped from ``V(s'_t)``), exactly as at the end of a
     sampled slice. That makes E4 and E5 right on data that is not one trajectory: a
-    ``RandomSampler`` sample (every step a cut: the TD(0) targets), a batch of several envs
-    flattened with ``reshape(-1)`` (a cut at each seam), a cut ``frames_per_batch`` batch.
+    ``RandomSampler`` sample (a cut at every step but where a transition happens to precede its
+    own successor), a batch of several envs flattened with ``reshape(-1)`` (a cut at each seam),
+    a cut ``frames_per_batch`` batch.
     Stitching at an identical observation is no cut: under the Markov property the steps after
     it are a trajectory from that state.
 
@@ -235,14 +236,8 @@ def model_explanation(model, observation: torch.Tensor, action: torch.Tensor):
     ``[*B, 1]``, ``[*B, d, d]``, ``[*B, d]``.
     """
     obs = observation.detach()
-    d = obs.shape[-1]
-
-    def predict(s):
-        next_obs, reward = model(s, action)
-        return next_obs, reward
-
-    with torch.no_grad():
-        columns = [torch.func.jvp(predict, (obs,), (_basis(obs, j),)) for j in range(d)]
+    with torch.no_grad():  # forward-mode tangents still flow; no graph into the model's parameters
+        columns = [torch.func.jvp(lambda s: model(s, action), (obs,), (_basis(obs, j),)) for j in range(obs.shape[-1])]
     (next_obs, reward), _ = columns[0]
     if next_obs.shape != obs.shape or reward.shape != (*obs.shape[:-1], 1):
         raise ValueError(
@@ -261,7 +256,10 @@ def input_gradient(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     double backward, so it runs under ``torch.compile``; E6's ``∂Q(s, a_t)/∂s``. Returns
     ``[*B, 1]`` and ``[*B, d]``."""
     columns = [torch.func.jvp(f, (observation,), (_basis(observation, j),)) for j in range(observation.shape[-1])]
-    return columns[0][0], torch.cat([tangent for _, tangent in columns], dim=-1)
+    q = columns[0][0]
+    if q.shape != (*observation.shape[:-1], 1):
+        raise ValueError(f"f must map observations {tuple(observation.shape)} to [*B, 1], got {tuple(q.shape)}")
+    return q, torch.cat([tangent for _, tangent in columns], dim=-1)
 
 
 def _basis(like: torch.Tensor, j: int) -> torch.Tensor:

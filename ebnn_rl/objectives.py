@@ -17,6 +17,7 @@ from ebnn_rl import functional as F
 from ebnn_rl import keys
 from ebnn_rl._utils import network_keys, require
 from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
+from ebnn_rl.models import action_index
 
 WEIGHTINGS = ("lob", "uniform", "none")
 PAPER_GAMMA, PAPER_LMBDA = 0.8, 0.7  # Mitchell & Thrun (1993), section 3
@@ -243,25 +244,19 @@ class EBNNLoss(LossModule):
         return result, (value_sq + self.slope_coef * weight * slope_sq).detach().unsqueeze(-1)
 
     def _chosen(self, action_value: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``Q(s_t, a_t)`` ``[*B, 1]`` for one-hot ``[*B, A]`` or index ``[*B]`` / ``[*B, 1]`` actions."""
-        lead = action_value.shape[:-1]
-        one_hot = action.shape == action_value.shape
-        index = action.shape in (lead, (*lead, 1)) and not action.dtype.is_floating_point
-        if self.action_space == "categorical" or (self.action_space is None and index and not one_hot):
-            if not index:
-                raise ValueError(
-                    f"{self.tensor_keys.action!r}: categorical actions must be integer indices of shape "
-                    f"{tuple(lead)} or {(*lead, 1)}, got {tuple(action.shape)} {action.dtype}"
-                )
-            return action_value.gather(-1, action.reshape(*lead, 1).long())
-        if not one_hot:
+        """``Q(s_t, a_t)`` ``[*B, 1]`` for one-hot ``[*B, A]`` or index ``[*B]`` / ``[*B, 1]`` actions
+        (checked as :func:`~ebnn_rl.models.action_index` checks them). A gather, not a product with
+        the one-hot: the same numbers, and inductor's backward of the product through forward-mode
+        tangents crashed (torch 2.13, CPU)."""
+        lead, num_actions = action_value.shape[:-1], action_value.shape[-1]
+        if self.action_space == "categorical" and (action.shape == action_value.shape or action.is_floating_point()):
             raise ValueError(
-                f"{self.tensor_keys.action!r} must be one-hot like the action values {tuple(action_value.shape)} "
-                f"or indices {tuple(lead)}, got {tuple(action.shape)} {action.dtype}"
+                f"{self.tensor_keys.action!r}: categorical actions must be integer indices of shape "
+                f"{tuple(lead)} or {(*lead, 1)}, got {tuple(action.shape)} {action.dtype}"
             )
-        # a gather, not a product with the one-hot: the same numbers, and inductor's backward of
-        # the product through forward-mode tangents crashed (torch 2.13, CPU)
-        return action_value.gather(-1, action.argmax(-1, keepdim=True))
+        if action.shape == (*lead, 1) and num_actions != 1:
+            action = action.squeeze(-1)
+        return action_value.gather(-1, action_index(action, num_actions, lead).unsqueeze(-1))
 
     def _slope_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
         if self.weighting == "uniform":

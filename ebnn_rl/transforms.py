@@ -20,7 +20,28 @@ from ebnn_rl._utils import require
 from ebnn_rl.models import ActionModels
 
 
-class _KeyedTransform(Transform):
+class _OffEnv(Transform):
+    """A transform that refuses to run inside an env (alone or in a ``Compose``), saying why in
+    ``_IN_ENV``: at ``append_transform`` / ``TransformedEnv(...)``, and at any step or reset."""
+
+    _IN_ENV: str
+
+    def set_container(self, container) -> None:
+        if _in_env(container):
+            raise RuntimeError(self._IN_ENV)
+        super().set_container(container)
+
+    def _step(self, tensordict, next_tensordict):
+        raise RuntimeError(self._IN_ENV)
+
+    def _reset(self, tensordict, tensordict_reset):
+        raise RuntimeError(self._IN_ENV)
+
+    def transform_observation_spec(self, observation_spec):
+        raise RuntimeError(self._IN_ENV)
+
+
+class _KeyedTransform(_OffEnv):
     """A transform whose keys live in an ``_AcceptedKeys`` dataclass, renamable by ``set_keys``."""
 
     _AcceptedKeys: type
@@ -178,20 +199,6 @@ class ModelJacobianExplainer(_KeyedTransform):
         "invert=True))"
     )
 
-    def set_container(self, container) -> None:
-        if _in_env(container):
-            raise RuntimeError(self._IN_ENV)
-        super().set_container(container)
-
-    def _step(self, tensordict, next_tensordict):
-        raise RuntimeError(self._IN_ENV)
-
-    def _reset(self, tensordict, tensordict_reset):
-        raise RuntimeError(self._IN_ENV)
-
-    def transform_observation_spec(self, observation_spec):
-        raise RuntimeError(self._IN_ENV)
-
 
 class AccuracyWeighting(_KeyedTransform):
     """E3: the slope weight ``C_t`` of every step, over whole episodes.
@@ -283,12 +290,6 @@ class AccuracyWeighting(_KeyedTransform):
         "not inside an env"
     )
 
-    def _step(self, tensordict, next_tensordict):
-        raise RuntimeError(self._IN_ENV)
-
-    def transform_observation_spec(self, observation_spec):
-        raise RuntimeError(self._IN_ENV)
-
     _call = forward  # what a replay buffer's inverted transform calls on written episodes
 
 
@@ -318,7 +319,7 @@ def _valid_steps(tensordict: TensorDictBase) -> torch.Tensor | None:
     return mask.squeeze(-1) if mask.shape == (*tensordict.shape, 1) else mask
 
 
-class WholeEpisodes(Transform):
+class WholeEpisodes(_OffEnv):
     """Holds each trajectory's steps until its last one arrives, then passes the whole episode on
     (to ``transform`` when given: e.g. ``Compose(explainer, AccuracyWeighting("lob"))``).
 
@@ -378,14 +379,3 @@ class WholeEpisodes(Transform):
         self._pending = state["pending"]
 
     _IN_ENV = "WholeEpisodes holds collected steps until their episode ends: use it on a replay buffer, not in an env"
-
-    def set_container(self, container) -> None:
-        if _in_env(container):
-            raise RuntimeError(self._IN_ENV)
-        super().set_container(container)
-
-    def _step(self, tensordict, next_tensordict):
-        raise RuntimeError(self._IN_ENV)
-
-    def transform_observation_spec(self, observation_spec):
-        raise RuntimeError(self._IN_ENV)

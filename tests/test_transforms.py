@@ -132,9 +132,11 @@ def test_weighting_on_a_time_batch(theory, episodes):
 
 
 def test_weighting_refuses_an_env():
-    env = TransformedEnv(make_env(seed=0), AccuracyWeighting())
     with pytest.raises(RuntimeError, match="whole episodes"):
-        env.rollout(3)
+        TransformedEnv(make_env(seed=0), AccuracyWeighting()).rollout(3)
+    env = TransformedEnv(make_env(seed=0))
+    with pytest.raises(RuntimeError, match="whole episodes"):
+        env.append_transform(Compose(AccuracyWeighting()))
 
 
 def test_bad_input(theory, episodes):
