@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import pytest
 import torch
@@ -366,3 +367,28 @@ def test_forward_mode_input_gradient_gives_the_same_loss_and_gradients():
     torch.testing.assert_close(grads["forward"][0], grads["backward"][0])
     for a, b in zip(grads["forward"][1], grads["backward"][1]):
         torch.testing.assert_close(a, b)
+
+
+def test_tensordict_keys_as_torchrl_checks_them():
+    # LossModuleTestBase.tensordict_keys_test: defaults, set_keys one by one and all at once,
+    # and the names reach the value estimator
+    loss = EBNNLoss(actor())
+    defaults = dataclasses.asdict(EBNNLoss.default_keys())
+    assert dataclasses.asdict(loss.tensor_keys) == defaults
+    for key in defaults:
+        one = copy.deepcopy(loss)
+        one.set_keys(**{key: "test1"})
+        assert getattr(one.tensor_keys, key) == "test1"
+    loss.set_keys(reward="r", done="d", terminated="t", model_jacobian=("mine", "J"))
+    est = loss.value_estimator.tensor_keys
+    assert (est.reward, est.done, est.terminated, est.model_jacobian) == ("r", "d", "t", ("mine", "J"))
+
+
+def test_reset_parameters_recursive():
+    loss = EBNNLoss(actor(), delay_value=True)
+    before = loss.value_network_params.clone()
+    loss.reset_parameters_recursive()
+    after = loss.value_network_params
+    assert not torch.allclose(
+        before["module", "0", "module", "0", "weight"], after["module", "0", "module", "0", "weight"]
+    )
