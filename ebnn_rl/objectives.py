@@ -216,9 +216,12 @@ class EBNNLoss(LossModule):
         k = self.tensor_keys
         in_key, out_key = network_keys(self.value_network, k.observation, k.action_value)
 
+        valid = data.get(keys.COLLECTOR_MASK, None)  # a padded batch's real steps
+        valid = None if valid is None else valid.reshape(observation.shape[:-1]).bool()
+
         def chosen_value(obs: torch.Tensor) -> torch.Tensor:  # Q(s_t, a_t) [*B, 1]
             out = self.value_network(TensorDict({in_key: obs}, batch_size=obs.shape[:-1]))
-            return self._chosen(out.get(out_key), action)
+            return self._chosen(out.get(out_key), action, valid)
 
         weights = self._maybe_get_priority_weight(data)
         with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
@@ -243,7 +246,7 @@ class EBNNLoss(LossModule):
         result["slope_weight"] = weight.detach()
         return result, (value_sq + self.slope_coef * weight * slope_sq).detach().unsqueeze(-1)
 
-    def _chosen(self, action_value: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def _chosen(self, action_value: torch.Tensor, action: torch.Tensor, valid=None) -> torch.Tensor:
         """``Q(s_t, a_t)`` ``[*B, 1]`` for one-hot ``[*B, A]`` or index ``[*B]`` / ``[*B, 1]`` actions
         (checked as :func:`~ebnn_rl.models.action_index` checks them). A gather, not a product with
         the one-hot: the same numbers, and inductor's backward of the product through forward-mode
@@ -256,6 +259,11 @@ class EBNNLoss(LossModule):
             )
         if action.shape == (*lead, 1) and num_actions != 1:
             action = action.squeeze(-1)
+        if valid is not None and action.shape == action_value.shape:  # padded steps carry no action
+            if F.checks_value(action):  # the real steps' one-hots, where value checks run
+                real = action[valid]
+                action_index(real, num_actions, real.shape[:-1])
+            return action_value.gather(-1, action.argmax(-1, keepdim=True))
         return action_value.gather(-1, action_index(action, num_actions, lead).unsqueeze(-1))
 
     def _slope_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
