@@ -90,6 +90,7 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         self.register_buffer("lmbda", torch.tensor(float(lmbda)))
         self.time_dim = time_dim
         self.slopes = bool(slopes)
+        self._one_step = float(lmbda) == 0  # TD(0): the one-step targets in closed form
 
     @property
     def in_keys(self):
@@ -124,13 +125,13 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         cut = done.bool() | F.successor_cuts(obs, next_obs, done, tensordict.get(k.traj_ids, None), time_dim=time_dim)
         value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params, grad=self.slopes)
         value_target = F.td_lambda_value_estimate(
-            self.gamma, self.lmbda, value, reward.to(value.dtype), cut, terminated, time_dim=time_dim
+            self.gamma, self._trace, value, reward.to(value.dtype), cut, terminated, time_dim=time_dim
         )
         if not self.slopes:
             return (value_target,)
         jacobian, reward_grad = self._get(tensordict, k.model_jacobian), self._get(tensordict, k.reward_gradient)
         slope_target = F.td_lambda_slope_estimate(
-            self.gamma, self.lmbda, grad, reward_grad, jacobian, cut, terminated, time_dim=time_dim
+            self.gamma, self._trace, grad, reward_grad, jacobian, cut, terminated, time_dim=time_dim
         )
         return value_target, slope_target
 
@@ -138,8 +139,14 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         """``V(s) = max_a Q(s, a)`` ``[*B, 1]`` and ``g = ∂Q(s, a*)/∂s`` ``[*B, d]`` (``None``
         without ``grad``), detached."""
         F._check_finite(**{"next observation": observation})
-        obs = observation.detach().requires_grad_(grad)
         context = target_params.to_module(self.value_network) if target_params is not None else nullcontext()
+        if grad and torch.compiler.is_compiling() and not self._writes_grad():
+            # compiled: g by forward mode (one jvp per state entry), as the loss's ∂Q/∂s; autograd.grad
+            # inside a compiled region breaks the graph
+            with context, torch.no_grad():
+                best = lambda o: self._action_values(o)[0].max(-1, keepdim=True).values  # noqa: E731
+                return F.input_gradient(best, observation.detach())
+        obs = observation.detach().requires_grad_(grad)
         with context, torch.set_grad_enabled(grad):
             action_value, action_value_grad = self._action_values(obs)
             value, best = action_value.max(-1, keepdim=True)
@@ -151,6 +158,16 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
                 index = best.unsqueeze(-1).expand(*best.shape, action_value_grad.shape[-1])
                 slope = action_value_grad.gather(-2, index).squeeze(-2)
         return value.detach(), slope.detach()
+
+    @property
+    def _trace(self):
+        """``λ`` for the math: a Python 0 for TD(0) (no recursion), else the buffer."""
+        return 0.0 if self._one_step else self.lmbda
+
+    def _writes_grad(self) -> bool:
+        """Whether the value network writes its own ``action_value_grad`` (a LocalQuadraticQ)."""
+        out_keys = getattr(self.value_network, "out_keys", ())
+        return self.tensor_keys.action_value_grad in out_keys
 
     def _action_values(self, obs: torch.Tensor):
         k = self.tensor_keys

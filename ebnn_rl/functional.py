@@ -282,7 +282,8 @@ def td_lambda_value_estimate(
 ) -> torch.Tensor:
     """E4 (Eq. 1 with general rewards), computed by TorchRL's ``td_lambda_return_estimate``:
     ``Q̂_t = r_t + γ (1 − term_t) [(1 − λ) V(s_{t+1}) + λ Q̂_{t+1}]``, with ``Q̂_{t+1}``
-    replaced by ``V(s_{t+1})`` where the episode is cut (``done`` and not ``terminated``).
+    replaced by ``V(s_{t+1})`` where the episode is cut (``done`` and not ``terminated``). A
+    Python ``lmbda == 0`` is the one-step target ``r_t + γ (1 − term_t) V(s_{t+1})``, in closed form.
 
     Shapes: all ``[*B, T, 1]``; ``next_state_value = V(s_{t+1}) = max_a Q(s_{t+1}, a)``.
     """
@@ -291,6 +292,8 @@ def td_lambda_value_estimate(
         if t.shape != next_state_value.shape:
             raise ValueError(f"{name} {tuple(t.shape)} must match next_state_value {tuple(next_state_value.shape)}")
     _check_finite(next_state_value=next_state_value, reward=reward)
+    if isinstance(lmbda, int | float) and lmbda == 0:  # one step: no recursion, no layout (compiles whole)
+        return reward + gamma * (~terminated.bool()).to(reward.dtype) * next_state_value
     if next_state_value.shape[time_dim] == 0:  # no steps: no targets (TorchRL's return needs one)
         return torch.empty_like(next_state_value)
     layout = _layout(done.movedim(time_dim, 0)[..., 0])
@@ -339,6 +342,9 @@ def td_lambda_slope_estimate(
         if tuple(t.shape) != (*lead, 1):
             raise ValueError(f"{name} must have shape {(*lead, 1)}, got {tuple(t.shape)}")
     _check_finite(next_state_value_grad=next_state_value_grad, reward_grad=reward_grad, model_jacobian=model_jacobian)
+    if isinstance(lmbda, int | float) and lmbda == 0:  # one step: ∇̂_t = ρ_t + γ (1 − term_t) g_{t+1} J_t
+        live = (~terminated.bool()).to(reward_grad.dtype)
+        return reward_grad + gamma * live * (next_state_value_grad.unsqueeze(-2) @ model_jacobian).squeeze(-2)
     # time to the front, then episode by episode: [L, E, d] and [L, E, d, d], L the longest episode
     jac_time_dim = time_dim - 1 if time_dim < 0 else time_dim
     if reward_grad.shape[time_dim] == 0:  # no steps: no targets

@@ -80,7 +80,9 @@ def eval_model(actor, test_env, starts, step_limit: int) -> float:
 def make_replay_buffer(cfg: DictConfig):
     b = cfg.buffer
     sampler = (
-        SliceSampler(slice_len=b.slice_len, traj_key=("collector", "traj_ids"), strict_length=False)
+        SliceSampler(
+            slice_len=b.slice_len, traj_key=("collector", "traj_ids"), strict_length=False, output_layout="batch_time"
+        )  # [slices, slice_len]: each row one piece of trajectory
         if b.sampler == "slice"
         else RandomSampler()
     )

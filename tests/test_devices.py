@@ -103,8 +103,9 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
     for key, value in explainer.explain(*inputs).items():
         torch.testing.assert_close(compiled[key], value)
     td = AccuracyWeighting("lob")(explainer(td))
-    estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())
-    torch.testing.assert_close(torch.compile(estimator.estimate)(td), estimator.estimate(td))
+    for lmbda in (0.0, 0.7):  # compiled, g_{t+1} by forward mode; TD(0) in closed form
+        estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=lmbda, value_network=q_net())
+        torch.testing.assert_close(torch.compile(estimator.estimate)(td), estimator.estimate(td))
     estimator(td)
     for weighting in ("none", "lob"):
         # Tangent Prop differentiates through an input gradient: eager takes it by double backward,

@@ -172,6 +172,12 @@ def test_lambda_zero_is_the_one_step_target():
     live = (~done).float()
     expected = rho + 0.8 * live * torch.einsum("ti,tij->tj", g, jac)
     torch.testing.assert_close(slope, expected)
+    # a Python 0 takes the closed form; a tensor 0 the recursion: the same targets
+    recursion = F.td_lambda_slope_estimate(0.8, torch.tensor(0.0), g, rho, jac, done, done)
+    torch.testing.assert_close(recursion, slope)
+    values = F.td_lambda_value_estimate(0.8, 0.0, V, R, done, done)
+    torch.testing.assert_close(values, R + 0.8 * live * V)
+    torch.testing.assert_close(F.td_lambda_value_estimate(0.8, torch.tensor(0.0), V, R, done, done), values)
 
 
 # ------------------------------------------------------------------------------- batching

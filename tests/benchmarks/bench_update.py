@@ -8,7 +8,8 @@ Both updates are ``recipes/dqn_ebnn.py``'s: ``replay_buffer.sample()`` (TorchRL'
 ``HardUpdate``, on the same network (``AngleEncoding`` + MLP 64-64) and the same stored
 episodes (explained and LOB*-weighted as they were written). EBNN's update also computes its
 value and slope targets (E4, E5: the target network's values and input gradients at the next
-states) and the Tangent Prop term (``∂Q/∂s``: double backward eager, forward mode compiled).
+states; ``autograd.grad`` eager, forward mode compiled) and the Tangent Prop term (``∂Q/∂s``:
+double backward eager, forward mode compiled).
 Sampling is timed inside the update, as the recipe pays it.
 """
 
@@ -41,7 +42,9 @@ def make_update(ebnn: bool, data, theory, batch: int, sampler: str, compile_: bo
     model = make_dqn_model(make_env(seed=0).action_spec)
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(len(data)),
-        sampler=SliceSampler(slice_len=8, traj_key=("collector", "traj_ids"), strict_length=False)
+        sampler=SliceSampler(
+            slice_len=8, traj_key=("collector", "traj_ids"), strict_length=False, output_layout="batch_time"
+        )
         if sampler == "slice"
         else RandomSampler(),
         batch_size=batch,
