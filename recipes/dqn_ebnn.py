@@ -79,15 +79,18 @@ def eval_model(actor, test_env, starts, step_limit: int) -> float:
 
 def make_replay_buffer(cfg: DictConfig):
     b = cfg.buffer
+    if b.sampler not in ("random", "slice"):
+        raise ValueError(f"buffer.sampler must be 'random' or 'slice', got {b.sampler!r}")
     sampler = (
         SliceSampler(
-            slice_len=b.slice_len, traj_key=("collector", "traj_ids"), strict_length=False, output_layout="batch_time"
-        )  # [slices, slice_len]: each row one piece of trajectory
+            slice_len=b.slice_len,
+            traj_key=("collector", "traj_ids"),
+            strict_length=False,
+            output_layout="batch_time",  # [slices, slice_len]: each row one piece of trajectory
+        )
         if b.sampler == "slice"
         else RandomSampler()
     )
-    if b.sampler not in ("random", "slice"):
-        raise ValueError(f"buffer.sampler must be 'random' or 'slice', got {b.sampler!r}")
     if b.prioritized:
         if b.sampler == "slice":
             raise ValueError("buffer.prioritized samples transitions: use it with buffer.sampler=random")
