@@ -159,6 +159,10 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
                 slope = action_value_grad.gather(-2, index).squeeze(-2)
         return value.detach(), slope.detach()
 
+    def _load_from_state_dict(self, *args, **kwargs):
+        super()._load_from_state_dict(*args, **kwargs)
+        self._one_step = float(self.lmbda) == 0  # follows a loaded λ (read once, on the host)
+
     @property
     def _trace(self):
         """``λ`` for the math: a Python 0 for TD(0) (no recursion), else the buffer."""

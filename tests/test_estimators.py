@@ -160,3 +160,12 @@ def test_an_empty_trajectory_gives_empty_targets():
     td = trajectories(B=2, T=6)[:, :0]
     TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())(td)
     assert td[keys.VALUE_TARGET].shape == (2, 0, 1) and td[keys.SLOPE_TARGET].shape == (2, 0, 4)
+
+
+def test_a_loaded_lambda_is_the_one_used():
+    td = trajectories()
+    td0 = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.0, value_network=q_net())
+    td0.load_state_dict(TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net()).state_dict())
+    want = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net()).estimate(td.clone())
+    for got, expected in zip(td0.estimate(td.clone()), want):
+        torch.testing.assert_close(got, expected)
