@@ -17,6 +17,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
 from ebnn_rl import keys
+from ebnn_rl._fit_cache import FitCache
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.functional import _check_finite, checks_value, wrap_angle
 from ebnn_rl.models import action_index
@@ -67,6 +68,10 @@ class LocalQuadraticQ(nn.Module):
         epsilon: ``ε`` of the distance weights, in squared scaled units.
         bounded: keep untrusted fits within their neighbours' values (:meth:`_bound`); ``False``
             gives the unbounded local regression, which under TD bootstrapping can diverge.
+        cache_size: queries whose solved fits are kept for reuse while their neighbourhood is
+            unchanged (:meth:`_fits`; 8,192 take about 60 MB at ``d = 4``, ``A = 5``, ``k = 20``,
+            the least recently asked making room); 0 keeps none. The values are bitwise the same
+            either way.
     """
 
     def __init__(
@@ -82,6 +87,7 @@ class LocalQuadraticQ(nn.Module):
         angle_dims=(),
         epsilon: float = 1e-2,
         bounded: bool = True,
+        cache_size: int = 8192,
     ):
         super().__init__()
         if obs_dim <= 0 or num_actions <= 0:
@@ -107,13 +113,17 @@ class LocalQuadraticQ(nn.Module):
         is_angle = torch.zeros(obs_dim, dtype=torch.bool)
         is_angle[list(angle_dims)] = True
         self.register_buffer("is_angle", is_angle, persistent=False)
-        pairs = list(itertools.combinations_with_replacement(range(obs_dim), 2))
-        self.register_buffer("_pair_j", torch.tensor([j for j, _ in pairs]), persistent=False)
-        self.register_buffer("_pair_k", torch.tensor([k for _, k in pairs]), persistent=False)
-        self.register_buffer("_pair_coef", torch.tensor([0.5 if j == k else 1.0 for j, k in pairs]), persistent=False)
-        P = 1 + obs_dim + len(pairs)
+        period = torch.where(is_angle, 2 * math.pi, 0.0).double()
+        self.register_buffer("_period", period, persistent=False)  # the fit's wrap: δ − p round(δ / p)
+        self.register_buffer("_inv_period", torch.where(is_angle, 1 / period, 0.0), persistent=False)
+        self.register_buffer("_scale64", scale.double(), persistent=False)
+        self.register_buffer("_inv_scale", 1 / scale.double(), persistent=False)
+        self._design_maps()
+        P = self._value_map.shape[-1]
         penalty = [torch.full((1,), 1e-9), torch.full((obs_dim,), linear_ridge), torch.full((P - 1 - obs_dim,), ridge)]
         self.register_buffer("_ridge", torch.cat(penalty).double(), persistent=False)  # on (c, b, H)
+        self.register_buffer("_leading", torch.eye(P, 1 + obs_dim, dtype=torch.float64), persistent=False)
+        self._cache = FitCache(cache_size)
         for name in _FIELDS:  # the memory: buffers, so .to() moves it and state_dict() saves it
             self.register_buffer(name, None)
         self.clear()
@@ -127,6 +137,7 @@ class LocalQuadraticQ(nn.Module):
         self.actions = torch.zeros(0, dtype=torch.long, device=device)
         self.values, self.weights = torch.zeros(0, device=device), torch.zeros(0, device=device)
         self._trees = self._table = None
+        self._cache.clear()
 
     def __len__(self) -> int:
         return len(self.states)
@@ -145,21 +156,30 @@ class LocalQuadraticQ(nn.Module):
         values, slopes, weights = self._check_targets(value_target, slope_target, slope_weight, lead)
         obs = observation.detach().to(self.states).reshape(-1, self.obs_dim)
         _check_finite(observation=obs)
+        index = index.to(self.actions.device)
+        kept = self._memory_kept()
         self.states = torch.cat([self.states, obs])
-        self.actions = torch.cat([self.actions, index.to(self.actions.device)])
+        self.actions = torch.cat([self.actions, index])
         self.values = torch.cat([self.values, values])
         self.slopes = torch.cat([self.slopes, slopes])
         self.weights = torch.cat([self.weights, weights])
         self._trees = self._table = None
+        if kept:  # the fits the new instances enter are dropped, the rest stay valid
+            self._cache.added(obs, index, self.is_angle, self.feature_scale)
+            self._checked()
 
     def set_targets(self, value_target, slope_target, slope_weight) -> None:
         """Overwrites the targets of all stored instances at once, in the order they were added
         (experience replay re-targets them after every episode). The states do not change, so
         the neighbour index is kept."""
+        kept, old = self._memory_kept(), self.weights
         self.values, self.slopes, self.weights = self._check_targets(
             value_target, slope_target, slope_weight, torch.Size([len(self)])
         )
         self._table = None
+        if kept:  # new targets leave the fits' operators as they are; new slope weights do not
+            self._cache.reweighted(self.weights != old, self.neighbours)
+            self._checked()
 
     def _check_targets(self, value_target, slope_target, slope_weight, lead):
         want = {"value_target": (*lead, 1), "slope_target": (*lead, self.obs_dim), "slope_weight": (*lead, 1)}
@@ -183,7 +203,18 @@ class LocalQuadraticQ(nn.Module):
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name], device=self.feature_scale.device))
         self._trees = self._table = None
+        self._cache.clear()
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _memory_kept(self) -> bool:
+        """Whether the kept fits are of this memory: the instances' states, actions and slope weights
+        are the tensors they were checked against, unmodified (assignment, ``.to()``, loading or an
+        in-place change drops them)."""
+        then = self._cache.memory
+        return then is not None and _unchanged(then, self.states, self.actions, self.weights)
+
+    def _checked(self) -> None:
+        self._cache.memory = _snapshot(self.states, self.actions, self.weights)
 
     # ---------------------------------------------------------------------------- evaluation
 
@@ -204,7 +235,7 @@ class LocalQuadraticQ(nn.Module):
         query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
         coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
         if len(self) and len(query):
-            value, grad = self._fit_all(query, self._neighbours(coords))  # neighbours [N, A, k], -1 where none
+            value, grad = self._fits(query, coords)
         else:  # an empty memory: every value and gradient is 0
             value = query.new_zeros(len(query), self.num_actions)
             grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
@@ -239,40 +270,45 @@ class LocalQuadraticQ(nn.Module):
         return box
 
     def _packed(self) -> torch.Tensor:
-        """The memory as one table ``[n, 2d + 2]`` (state, value, slope, weight), so that a fit
-        gathers its neighbours once; rebuilt when the memory or its targets are replaced (also by
-        assignment or ``.to()``: the cache is keyed by the tensors it was built from)."""
+        """The memory as one float64 table ``[n, 2d + 2]`` (state, value, slope, weight), so that a
+        fit gathers its neighbours once; rebuilt when the memory or its targets are replaced (also
+        by assignment, ``.to()`` or in place: the table is kept with the tensors it was built from)."""
         fields = (self.states, self.values, self.slopes, self.weights)
-        key = tuple((t.data_ptr(), t.shape, t.device) for t in fields)
-        if self._table is None or self._table[0] != key:
-            packed = torch.cat([self.states, self.values[:, None], self.slopes, self.weights[:, None]], dim=-1)
-            self._table = (key, packed)
+        if self._table is None or not _unchanged(self._table[0], *fields):
+            packed = torch.cat([self.states, self.values[:, None], self.slopes, self.weights[:, None]], dim=-1).double()
+            self._table = (_snapshot(*fields), packed)
         return self._table[1]
 
     def _index(self) -> list:
         """Per action, a :class:`_ActionIndex` over its instances (``None`` for an action with
-        none), built when first needed after the memory changed."""
-        if self._trees is None:
+        none), built when first needed after the memory's states or actions changed (also by
+        assignment or in place: the index is kept with the tensors it was built from)."""
+        if self._trees is None or not _unchanged(self._trees[0], self.states, self.actions):
             coords, actions, box = self._search_coordinates(self.states), self.actions.cpu().numpy(), self._boxsize()
-            self._trees = []
+            trees = []
             for a in range(self.num_actions):
                 idx = np.flatnonzero(actions == a)
-                self._trees.append(_ActionIndex(idx, coords[idx], box) if len(idx) else None)
-        return self._trees
+                trees.append(_ActionIndex(idx, coords[idx], box) if len(idx) else None)
+            self._trees = (_snapshot(self.states, self.actions), trees)
+        return self._trees[1]
 
     def _neighbours(self, coords: np.ndarray, periodic: bool = False) -> torch.Tensor:
         """The ``k = inductive_neighbours`` nearest instances of every action to the queries at
         :meth:`_search_coordinates` ``coords [N, d]``, nearest first, as memory positions
         ``[N, A, k]`` (-1 where an action has fewer than ``k``); exact. ``periodic`` asks
         ``cKDTree``'s periodic search for every query (the reference the benchmark times)."""
-        k = self.inductive_neighbours
-        out = np.full((len(coords), self.num_actions, k), -1, dtype=np.int64)
-        workers = max(1, torch.get_num_threads()) if len(coords) >= 512 else 1  # threads only pay off for many queries
-        for a, index in enumerate(self._index()):  # a loop over the A actions only
-            if index is not None:
-                kk = min(k, len(index.positions))
-                out[:, a, :kk] = index.query(coords, kk, workers, periodic)
+        out = np.stack([self._action_neighbours(coords, a, periodic) for a in range(self.num_actions)], axis=1)
         return torch.from_numpy(out).to(self.states.device)
+
+    def _action_neighbours(self, coords: np.ndarray, a: int, periodic: bool = False) -> np.ndarray:
+        """:meth:`_neighbours` of action ``a`` alone: ``[N, k]`` on the host."""
+        k, index = self.inductive_neighbours, self._index()[a]
+        out = np.full((len(coords), k), -1, dtype=np.int64)
+        if index is not None:
+            workers = max(1, torch.get_num_threads()) if len(coords) >= 512 else 1  # threads pay for many queries only
+            kk = min(k, len(index.positions))
+            out[:, :kk] = index.query(coords, kk, workers, periodic)
+        return out
 
     def _brute_force_neighbours(self, query: torch.Tensor) -> torch.Tensor:
         """:meth:`_neighbours` by computing every distance (the reference for tests and benchmarks)."""
@@ -293,62 +329,138 @@ class LocalQuadraticQ(nn.Module):
 
     # ------------------------------------------------------------------------------ local fits
 
+    def _fits(self, query: torch.Tensor, coords: np.ndarray):
+        """Values and gradients at ``query [N, d]`` (search coordinates ``coords``): the fits of
+        queries seen before taken from :class:`~ebnn_rl._fit_cache.FitCache`, per action, where
+        the memory around them has not changed since; the rest solved and kept."""
+        cache = self._cache
+        if not self._memory_kept():  # the memory was replaced, moved or loaded: nothing kept is valid
+            cache.clear()
+            self._checked()
+        if not cache.capacity:
+            return self._fit_all(query, self._neighbours(coords))
+        keys = [row.tobytes() for row in query.cpu().numpy()]
+        slots = cache.lookup(keys)
+        new = {}  # the distinct queries not kept, at their first row
+        for i in np.flatnonzero(slots < 0).tolist():
+            new.setdefault(keys[i], i)
+        if len(new) > cache.capacity:  # too many to keep: solved and used once
+            return self._fit_all(query, self._neighbours(coords))
+        if len(cache) + len(new) > cache.capacity:  # no room: the least recently asked make way
+            cache.make_room(len(new))
+            slots = cache.lookup(keys)
+        device = query.device
+        if new:  # solved for every action at once, the way acting (one fresh observation) needs it
+            rows = np.fromiter(new.values(), dtype=np.int64, count=len(new))
+            solved = self._solve_all(query[rows], self._neighbours(coords[rows]))
+            fresh = cache.allocate(list(new), lambda: self._cache_layout(device))
+            cache.store(torch.from_numpy(fresh).to(device), None, dict(zip(cache.FIELDS, solved)))
+            if len(new) == len(query):  # nothing kept was asked for: no gather
+                return self._combine(*solved[1:5])
+            slots = cache.lookup(keys)
+        kept = np.unique(slots[slots < len(cache) - len(new)])  # slots kept from before: some fits may be stale
+        stale, action = np.nonzero(~cache.valid[torch.from_numpy(kept).to(device)].cpu().numpy())
+        if len(stale):  # the (query, action) fits to solve again, in one batch
+            first = {s: i for i, s in reversed(list(enumerate(slots.tolist())))}  # a row of each slot
+            rows = np.array([first[s] for s in kept[stale].tolist()], dtype=np.int64)
+            neighbours = np.empty((len(stale), 1, self.inductive_neighbours), dtype=np.int64)
+            for a in np.unique(action).tolist():
+                neighbours[action == a, 0] = self._action_neighbours(coords[rows[action == a]], a)
+            solved = self._solve_all(query[rows], torch.from_numpy(neighbours).to(device))
+            to = torch.from_numpy(kept[stale]).to(device), torch.from_numpy(action).to(device)
+            cache.store(*to, dict(zip(cache.FIELDS, solved)))
+        return self._combine(*cache.gather(torch.from_numpy(slots).to(device)))
+
+    def _cache_layout(self, device) -> dict[str, torch.Tensor]:
+        """Empty tensors of :class:`~ebnn_rl._fit_cache.FitCache`'s fields (per query), as
+        :meth:`_solve` returns them."""
+        d, A, k = self.obs_dim, self.num_actions, self.inductive_neighbours
+        R = k + self.neighbours * d
+        f64 = dict(dtype=torch.float64, device=device)
+        return {
+            "query": torch.empty(0, d, **f64),
+            "neighbours": torch.empty(0, A, k, dtype=torch.long, device=device),
+            "operator": torch.empty(0, A, 1 + d, R, **f64),
+            "fitted": torch.empty(0, A, k, dtype=torch.bool, device=device),
+            "trust": torch.empty(0, A, **f64),
+            "reach": torch.empty(0, A, **f64),
+        }
+
     def _fit_all(self, query: torch.Tensor, neighbours: torch.Tensor):
-        """:meth:`_fit` in chunks of queries, which keep each batch of normal equations in cache."""
-        value = query.new_empty(len(query), self.num_actions)
-        grad = query.new_empty(len(query), self.num_actions, self.obs_dim)
-        for start in range(0, len(query), _FIT_CHUNK):
-            rows = slice(start, start + _FIT_CHUNK)
-            value[rows], grad[rows] = self._fit(query[rows], neighbours[rows])
-        return value, grad
+        """Values and gradients at ``query [N, d]`` from the fits on ``neighbours [N, A, k]``, not kept."""
+        return self._combine(*self._solve_all(query, neighbours)[1:5])
 
-    def _fit(self, query: torch.Tensor, neighbours: torch.Tensor):
-        """Solves the local fits of ``query [N, d]`` on ``neighbours [N, A, k]``: ``(c [N, A], b / σ [N, A, d])``.
+    def _solve_all(self, query: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """:meth:`_solve` in chunks of queries, which keep each batch of normal equations in cache:
+        ``(query, neighbours, operator, fitted, trust, reach)``, each with the queries first."""
+        parts = [
+            self._solve(query[start : start + _FIT_CHUNK], neighbours[start : start + _FIT_CHUNK])
+            for start in range(0, len(query), _FIT_CHUNK)
+        ]
+        return tuple(torch.cat(field) for field in zip(*parts)) if len(parts) > 1 else parts[0]
 
-        The normal equations ``(Φᵀ K_v Φ + Σ_i s_i D_iᵀ D_i + R) θ = Φᵀ K_v y + Σ_i s_i D_iᵀ g_i``
-        are formed directly: ``Φ`` the value rows ``φ(δ_i)``, ``D_i = ∂φ/∂δ (δ_i) = [0 | I | Q_i]``
-        the slope rows of each of the ``l`` nearest (``Q_i`` the quadratic features' derivatives),
-        ``K_v`` and ``s_i`` the value and slope row weights. In float64: the quadratic features
-        of spread-out neighbours are ill-conditioned.
+    def _solve(self, query: torch.Tensor, neighbours: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The local fits of ``query [N, d]`` on ``neighbours [N, A, k]``, as operators on their targets.
+
+        Each fit is one weighted least-squares problem over ``R = k + l·d`` rows: the value rows
+        ``φ(δ_i)`` with targets ``y_i`` and weights ``K_v``, and the slope rows
+        ``D_i = ∂φ/∂δ (δ_i) = [0 | I | Q_i]`` of the ``l`` nearest with targets ``σ ⊙ g_i`` and
+        weights ``s_i``. Stacked as ``X`` (targets ``t``, row weights ``r``), the normal equations
+        ``(Xᵀ diag(r) X + R) θ = Xᵀ diag(r) t`` give ``(c, b) = S t`` with
+        ``S = (M⁻¹ Xᵀ diag(r))[: 1 + d]`` (``M`` the left-hand side; the ridge makes it positive
+        definite). ``S`` depends on the neighbours' states and slope weights, not on their targets,
+        so replay, which re-targets the same instances, reuses it (:meth:`_fits`). ``φ`` and ``D``
+        are linear in ``δ ⊗ δ`` and ``δ``: each is one product with a constant map
+        (:meth:`_design_maps`). In float64: the quadratic features of spread-out neighbours are
+        ill-conditioned.
+
+        Returns ``query`` (float64), ``neighbours``, ``S [N, A, 1 + d, R]``, which values the fit
+        used (``K_v > 0``, ``[N, A, k]``), the trust ``w̄ [N, A]`` and ``‖δ_k‖² [N, A]`` (the
+        ``k``-th neighbour's squared distance; inf where an action has fewer than ``k``).
         """
         d, near = self.obs_dim, self.neighbours
+        (n, A, k), P = neighbours.shape, self._value_map.shape[-1]
         valid = neighbours >= 0  # [N, A, k]
-        table = self._packed()
-        rows = table.index_select(0, neighbours.clamp_min(0).reshape(-1))  # one gather, ~3x faster than []
-        instances = rows.view(*neighbours.shape, table.shape[-1])  # [N, A, k, 2d + 2]
-        states, y, slopes, weights = instances.split([d, 1, d, 1], dim=-1)
+        query = query.double()
+        rows = self._packed().index_select(0, neighbours.clamp_min(0).view(-1))  # one gather, ~3x faster than []
+        states, _, _, weights = rows.view(n, A, k, -1).split([d, 1, d, 1], dim=-1)
         delta = states - query[:, None, None, :]
-        delta = (torch.where(self.is_angle, wrap_angle(delta), delta) / self.feature_scale).double()  # [N,A,k,d]
-        y = y.squeeze(-1).double()  # [N, A, k]
-        g = (slopes[..., :near, :] * self.feature_scale).double()  # slopes in scaled coordinates
-        w = (weights.squeeze(-1).clamp(0, 1) * valid).double()
-        valid = valid.double()
-        kernel = (delta.square().sum(-1) + self.epsilon).reciprocal() * valid  # κ_i: the nearest count most
+        # angle differences wrapped (period 0 elsewhere), then scaled: δ_i [N, A, k, d]
+        delta = (delta - self._period * torch.round(delta * self._inv_period)) * self._inv_scale
+        distance = delta.square().sum(-1)
+        kernel = valid / (distance + self.epsilon)  # κ_i: the nearest count most
         kernel = kernel / kernel.sum(-1, keepdim=True).clamp_min(1e-30)
         # values of the l nearest with weight 1, of the others with 1 − w̄; slopes of the l nearest with w_i
-        trust = (w[..., :near].sum(-1, keepdim=True) / valid[..., :near].sum(-1, keepdim=True).clamp_min(1)).clamp(0, 1)
+        w = weights[..., :near, 0].clamp(0, 1) * valid[..., :near]
+        trust = (w.sum(-1, keepdim=True) / valid[..., :near].sum(-1, keepdim=True).clamp_min(1)).clamp(0, 1)
         value_w = torch.cat([kernel[..., :near], kernel[..., near:] * (1 - trust)], dim=-1)
-        slope_w = w[..., :near] * kernel[..., :near]  # [N, A, l]
-        phi = self._features(delta)  # [N, A, k, P]
-        weighted = phi * value_w.unsqueeze(-1)
-        M = weighted.mT @ phi  # [N, A, P, P]
-        rhs = (weighted.mT @ y.unsqueeze(-1)).squeeze(-1)  # [N, A, P]
-        Q = self._feature_slopes(delta[..., :near, :])  # [N, A, l, d, P - 1 - d]
-        sQ = Q * slope_w[..., None, None]
-        lin, quad = slice(1, 1 + d), slice(1 + d, None)
-        M[..., lin, lin] += slope_w.sum(-1)[..., None, None] * torch.eye(d, dtype=M.dtype, device=M.device)
-        cross = sQ.sum(-3)  # Σ_i s_i Q_i [N, A, d, P - 1 - d]
-        M[..., lin, quad] += cross
-        M[..., quad, lin] += cross.mT
-        M[..., quad, quad] += torch.einsum("...lmp,...lmq->...pq", sQ, Q)
-        rhs[..., lin] += (g * slope_w.unsqueeze(-1)).sum(-2)
-        rhs[..., quad] += torch.einsum("...lmp,...lm->...p", sQ, g)
+        slope_w = (w * kernel[..., :near]).repeat_interleave(d, dim=-1)  # one weight per slope row
+        outer = (delta.unsqueeze(-1) * delta.unsqueeze(-2)).view(n * A * k, d * d)  # δ ⊗ δ
+        phi = torch.cat([torch.ones_like(outer[:, :1]), delta.view(-1, d), outer], dim=-1) @ self._value_map
+        D = delta[..., :near, :].reshape(-1, d) @ self._slope_map + self._slope_base  # [N·A·l, d·P]
+        X = torch.cat([phi.view(n, A, k, P), D.view(n, A, near * d, P)], dim=-2)  # [N, A, R, P]
+        Xr = X * torch.cat([value_w, slope_w], dim=-1).unsqueeze(-1)
+        M = Xr.mT @ X
         M.diagonal(dim1=-2, dim2=-1).add_(self._ridge)
-        theta = torch.linalg.solve_ex(M, rhs.unsqueeze(-1))[0].squeeze(-1)  # [N, A, P]
-        value, grad = theta[..., 0], theta[..., lin]
+        # (M⁻¹)[:, : 1 + d] by LU (measured faster than Cholesky for these 15 x 15 systems)
+        Z = torch.linalg.solve_ex(M, self._leading.expand(n, A, P, 1 + d))[0]
+        operator = (Xr @ Z).mT  # (M⁻¹ Xᵀ r)[: 1 + d], M symmetric
+        reach = torch.where(valid.all(-1), distance[..., -1], torch.inf)
+        return query, neighbours, operator, value_w > 0, trust.squeeze(-1), reach
+
+    def _combine(self, neighbours, operator, fitted, trust):
+        """``(c, b) = S t`` with the neighbours' current targets ``t`` (:meth:`_solve`), bounded
+        (:meth:`_bound`): ``(c [N, A], b / σ [N, A, d])``."""
+        d, near = self.obs_dim, self.neighbours
+        n, A, k = neighbours.shape
+        rows = self._packed().index_select(0, neighbours.clamp_min(0).view(-1)).view(n, A, k, -1)
+        y, slopes = rows[..., d], rows[..., :near, d + 1 : 2 * d + 1]
+        t = torch.cat([y, (slopes * self._scale64).flatten(-2)], dim=-1)  # [N, A, R]
+        theta = (operator @ t.unsqueeze(-1)).squeeze(-1)  # [N, A, 1 + d]
+        value, grad = theta[..., 0], theta[..., 1:]
         if self.bounded:
-            value, grad = self._bound(value, grad, y, value_w > 0, trust.squeeze(-1))
-        return value.to(self.states.dtype), grad.to(self.states.dtype) / self.feature_scale
+            value, grad = self._bound(value, grad, y, fitted, trust)
+        return value.to(self.states.dtype), (grad * self._inv_scale).to(self.states.dtype)
 
     @staticmethod
     def _bound(value, grad, y, fitted, trust):
@@ -366,18 +478,27 @@ class LocalQuadraticQ(nn.Module):
         keep = trust + (1 - trust) * (inside | ~any_fitted).to(value.dtype)
         return trust * value + (1 - trust) * clamped, grad * keep.unsqueeze(-1)
 
-    def _features(self, delta: torch.Tensor) -> torch.Tensor:
-        """``φ(δ) = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` ``[..., P]``: ``q(δ) = θ·φ(δ)``."""
-        quad = self._pair_coef * delta.index_select(-1, self._pair_j) * delta.index_select(-1, self._pair_k)
-        return torch.cat([torch.ones_like(delta[..., :1]), delta, quad], dim=-1)
-
-    def _feature_slopes(self, delta: torch.Tensor) -> torch.Tensor:
-        """``Q = ∂φ_quad/∂δ_m`` ``[..., d, P - 1 - d]``, the quadratic block of ``∂φ/∂δ = [0 | I | Q]``."""
-        J, K, coef = self._pair_j, self._pair_k, self._pair_coef.to(delta.dtype)
-        m = torch.arange(self.obs_dim, device=delta.device).unsqueeze(-1)
-        at_k = delta.index_select(-1, K).unsqueeze(-2)  # delta[..., None, K], gathered ~3x faster
-        at_j = delta.index_select(-1, J).unsqueeze(-2)
-        return coef * ((J == m) * at_k + (K == m) * at_j)
+    def _design_maps(self) -> None:
+        """The constant maps of :meth:`_solve`, as buffers: ``φ(δ) = [1, δ, δ ⊗ δ] Φ`` with
+        ``φ = [1, δ, ½δ_j², δ_jδ_k (j<k)]`` (``q(δ) = θ·φ(δ)``), and its Jacobian rows
+        ``∂φ/∂δ_m = D₀[m] + Σ_n δ_n T[n, m]`` (``D₀ = [0 | I | 0]``; ``T`` the derivatives of the
+        quadratic features)."""
+        d = self.obs_dim
+        pairs = list(itertools.combinations_with_replacement(range(d), 2))
+        P = 1 + d + len(pairs)
+        value_map = torch.zeros(1 + d + d * d, P, dtype=torch.float64)
+        value_map[: 1 + d, : 1 + d] = torch.eye(1 + d)
+        slope_map = torch.zeros(d, d, P, dtype=torch.float64)  # [n, m, P]
+        for p, (j, k) in enumerate(pairs):
+            coef = 0.5 if j == k else 1.0
+            value_map[1 + d + j * d + k, 1 + d + p] = coef
+            slope_map[k, j, 1 + d + p] += coef  # ∂(c δ_j δ_k)/∂δ_m = c (δ_k [m = j] + δ_j [m = k])
+            slope_map[j, k, 1 + d + p] += coef
+        slope_base = torch.zeros(d, P, dtype=torch.float64)
+        slope_base[:, 1 : 1 + d] = torch.eye(d)
+        self.register_buffer("_value_map", value_map, persistent=False)
+        self.register_buffer("_slope_map", slope_map.reshape(d, d * P), persistent=False)
+        self.register_buffer("_slope_base", slope_base.reshape(d * P), persistent=False)
 
     # ------------------------------------------------------------------------------ adapters
 
@@ -492,6 +613,17 @@ class _ActionIndex:
         if self._periodic is None:
             self._periodic = cKDTree(self.coords, boxsize=self.box)
         return self._periodic
+
+
+def _snapshot(*tensors: torch.Tensor) -> tuple:
+    """The tensors and their in-place versions: :func:`_unchanged` tells whether they are still the same."""
+    return tuple((t, t._version) for t in tensors)
+
+
+def _unchanged(snapshot: tuple, *tensors: torch.Tensor) -> bool:
+    """Whether ``tensors`` are the very tensors of ``snapshot``, not modified in place since
+    (held, so no other tensor can take their place in memory)."""
+    return all(t is u and t._version == v for t, (u, v) in zip(tensors, snapshot))
 
 
 def _greedy_one_hot(action_value: torch.Tensor):

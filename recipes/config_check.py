@@ -141,6 +141,8 @@ def _check_learner(c: _Checker) -> None:
         c.number("learner.ridge", 0, open_low=True)
         c.number("learner.epsilon", 0, open_low=True)
         c.positive_vector("learner.feature_scale", OBS_DIM)
+        if c.get("learner.cache_size") is not None:
+            c.integer("learner.cache_size", 0)
         c.boolean("learner.bounded")
     elif c.get("learner.name") == "mlp":
         for key in ("hidden", "updates_per_sweep", "slices", "slice_len"):

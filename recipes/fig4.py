@@ -7,6 +7,8 @@ checks the paper's four claims with numbers.
 
 from __future__ import annotations
 
+import collections
+import functools
 from pathlib import Path
 
 import hydra
@@ -20,6 +22,19 @@ from recipes import fig4_report as R
 @hydra.main(config_path="config", config_name="fig4", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
+    if cfg.get("curves_csv"):  # the headline alone, from per-run curves (the committed fig4_curves.csv)
+        if (out / "headline.md").exists() and not cfg.overwrite:
+            raise FileExistsError(f"{out} holds a headline.md already: pass overwrite=true to replace it")
+        paths = [cfg.curves_csv] if isinstance(cfg.curves_csv, str) else list(cfg.curves_csv)
+        runs = [run for path in paths for run in R.load_curves(path)]
+        twice = [k for k, n in collections.Counter((r.condition, r.theory_size, r.seed) for r in runs).items() if n > 1]
+        if twice:
+            raise ValueError(f"runs given more than once (condition, theory, seed): {twice[:3]}")
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_write(out / "headline.md") as f:
+            f.write(headline(R.group(runs), cfg.window, cfg.reps, " + ".join(paths)))
+        print((out / "headline.md").read_text())
+        return
     if (out / "summary.md").exists() and not cfg.overwrite:
         raise FileExistsError(f"{out} holds results already: pass overwrite=true to replace them, or a results_dir")
     runs = R.load_runs(cfg.sweep_dirs)
@@ -28,6 +43,8 @@ def main(cfg: DictConfig) -> None:
     scored = {cond: R.scores(members, cfg.window) for cond, members in groups.items()}
     out.mkdir(parents=True, exist_ok=True)
     R.write_curves_csv(runs, out / "fig4_curves.csv")
+    with atomic_write(out / "headline.md") as f:
+        f.write(headline(groups, cfg.window, cfg.reps, "fig4_curves.csv"))
     sections = []
     for learner in sorted({c[0] for c in curves}):
         suffix = "" if learner == "local_quadratic" else "_mlp"
@@ -43,6 +60,45 @@ def main(cfg: DictConfig) -> None:
     with atomic_write(out / "summary.md") as f:
         f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups), profile))
     print((out / "summary.md").read_text())
+
+
+def headline(groups: dict, window: int, reps: int, source: str) -> str:
+    """The study's headline per learner, its most accurate theory's EBNN (LOB*) against the
+    inductive learner: the whole-curve areas and their difference (the stable statistic), and
+    episodes to 80% interpolated between evaluations, with their ratio; beside it the ratio of
+    first evaluations at 80% (the grid statistic reported before)."""
+    lines = [
+        f"# Fig. 4 headline (from {source})",
+        "",
+        "The most accurate theory's EBNN (LOB*) against the purely inductive learner: IQM over seeds, 95%",
+        f"stratified-bootstrap intervals ({reps:,} repetitions, each condition's seeds resampled on their own).",
+        "Area: the normalised area under a run's test-success curve. Episodes to 80%: where the run's curve",
+        f"(window-averaged over {window} evaluation points) first reaches 80%, interpolated between evaluations;",
+        "the last column takes the first evaluated episode at 80% instead (evaluations every 5 episodes).",
+        "",
+        "| learner | theory | seeds (EBNN, inductive) | area, EBNN | area, inductive | area difference "
+        "| P(EBNN area > inductive) | episodes to 80%, EBNN | inductive | ratio | ratio, first evaluation |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for learner in sorted({c[0] for c in groups}):
+        sizes = sorted(s for (lrn, w, s) in groups if lrn == learner and w == "lob")
+        if not sizes or (learner, "none", None) not in groups:
+            continue
+        ebnn, inductive = groups[(learner, "lob", sizes[-1])], groups[(learner, "none", None)]
+        e, i = R.scores(ebnn, window), R.scores(inductive, window)
+        e_grid, i_grid = R.scores(ebnn, window, interpolate=False), R.scores(inductive, window, interpolate=False)
+        est = functools.partial(R.estimate, reps=reps)
+        ratio = est(lambda a, b: R.iqm(a) / R.iqm(b), i.to80, e.to80)
+        grid = est(lambda a, b: R.iqm(a) / R.iqm(b), i_grid.to80, e_grid.to80)
+        cells = [
+            learner, sizes[-1], f"{len(ebnn)}, {len(inductive)}", est(R.iqm, e.area), est(R.iqm, i.area),
+            est(lambda a, b: R.iqm(a) - R.iqm(b), e.area, i.area),
+            est(R.probability_of_improvement, e.area, i.area).fmt(2),
+            R.fmt_episodes(est(R.iqm, e.to80), e.censored80, 1), R.fmt_episodes(est(R.iqm, i.to80), i.censored80, 1),
+            ratio.fmt(2), grid.fmt(2),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(map(str, cells)) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _section(learner: str, claims: R.Claims, gains: dict) -> str:
@@ -61,7 +117,8 @@ def _section(learner: str, claims: R.Claims, gains: dict) -> str:
         lines.append("| " + " | ".join(map(str, cells)) + " |")
     lines += [
         "",
-        f"**Headline ratio** (episodes to 80%, inductive / EBNN with the most accurate theory, IQM over seeds, "
+        f"**Headline ratio** (episodes to 80% interpolated, inductive / EBNN with the most accurate theory, "
+        f"IQM over seeds, "
         f"95% interval): {claims.headline.fmt(2)}",
         "",
     ]
@@ -145,9 +202,10 @@ def _summary(sections, tuning, runs: list[R.Run], notes: list[str], used: list[s
     head = [
         "# Fig. 4: EBNN against purely inductive learning",
         "",
-        f"{len(runs)} runs. Per run: the normalised area under its test-success curve, and the first evaluated",
-        "episode where its curve (window-averaged over 3 evaluation points, centred) reaches 50% / 80%; runs that",
-        "never do are censored at the budget (their count is given; a statistic over them is then a lower bound).",
+        f"{len(runs)} runs. Per run: the normalised area under its test-success curve, and the episode where its",
+        "curve (window-averaged over 3 evaluation points, centred) first reaches 50% / 80%, interpolated between",
+        "evaluations; runs that never do are censored at the budget (their count is given; a statistic over them",
+        "is then a lower bound).",
         "Per condition: the interquartile mean over seeds with its 95% stratified-bootstrap interval (rliable,",
         "Agarwal et al. 2021); comparisons (ratio, differences, probability of improvement, rank correlation)",
         "resample each condition's seeds independently. Claims are decided from the intervals of whole-curve",

@@ -250,15 +250,47 @@ def run_area(run: Run) -> float:
     return float(np.trapezoid(y, x) / (x[-1] - x[0])) if len(x) > 1 else float(y[0])
 
 
-def run_episodes_to(run: Run, threshold: float, window: int) -> tuple[float, bool]:
-    """First evaluated episode where the run's window-averaged curve reaches ``threshold``:
-    ``(episode, False)``, or ``(budget, True)`` (censored) if it never does."""
-    hits = np.flatnonzero(window_average(run.success, window) >= threshold)
-    return (float(run.episodes[hits[0]]), False) if len(hits) else (float(run.episodes[-1]), True)
+def run_episodes_to(run: Run, threshold: float, window: int, interpolate: bool = True) -> tuple[float, bool]:
+    """Episodes until the run's window-averaged curve ``v`` (evaluated at episodes ``e``) first
+    reaches ``threshold``: ``(episode, False)``, or ``(budget, True)`` (censored) if it never does.
+
+    Interpolated (the default): where ``v_{i−1} < threshold <= v_i``, the episode
+    ``e_{i−1} + (threshold − v_{i−1}) / (v_i − v_{i−1}) · (e_i − e_{i−1})`` on the straight line
+    between the two evaluations; ``e_0`` if the first evaluation reaches it. Otherwise the first
+    evaluated episode ``e_i`` itself, a statistic on the grid of evaluations (every 5 episodes),
+    too coarse for a ratio of two such counts over ten seeds.
+    """
+    curve = window_average(run.success, window)
+    hits = np.flatnonzero(curve >= threshold)
+    if not len(hits):
+        return float(run.episodes[-1]), True
+    i = int(hits[0])
+    if not interpolate or i == 0:
+        return float(run.episodes[i]), False
+    (e0, e1), (v0, v1) = run.episodes[i - 1 : i + 1].astype(float), curve[i - 1 : i + 1]
+    return float(e0 + (threshold - v0) / (v1 - v0) * (e1 - e0)), False
 
 
-def scores(members: list[Run], window: int) -> Scores:
-    to = {t: [run_episodes_to(m, t, window) for m in members] for t in (0.5, 0.8)}
+def load_curves(path) -> list[Run]:
+    """The runs of a per-run curves CSV (:func:`write_curves_csv`: learner, weighting,
+    theory_size, seed, episode, success_rate), without their settings: everything a run's
+    scores and the claims need."""
+    rows = defaultdict(list)
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            key = (r["learner"], r["weighting"], int(r["theory_size"]), int(r["seed"]))
+            rows[key].append((int(r["episode"]), float(r["success_rate"])))
+    if not rows:
+        raise ValueError(f"{path} holds no curves")
+    runs = []
+    for (learner, weighting, size, seed), points in rows.items():
+        episodes, success = map(np.array, zip(*sorted(points)))
+        runs.append(Run(learner, weighting, size, seed, episodes, success))
+    return runs
+
+
+def scores(members: list[Run], window: int, interpolate: bool = True) -> Scores:
+    to = {t: [run_episodes_to(m, t, window, interpolate) for m in members] for t in (0.5, 0.8)}
     return Scores(
         area=np.array([run_area(m) for m in members]),
         to50=np.array([e for e, _ in to[0.5]]),
@@ -270,9 +302,9 @@ def scores(members: list[Run], window: int) -> Scores:
     )
 
 
-def fmt_episodes(e: Estimate, censored: int) -> str:
+def fmt_episodes(e: Estimate, censored: int, digits: int = 0) -> str:
     """``"21 [19, 24]"``, with ``" (n censored)"`` when runs never reached the threshold."""
-    text = f"{e.point:.0f} [{e.low:.0f}, {e.high:.0f}]"
+    text = e.fmt(digits)
     return text + (f" ({censored} censored)" if censored else "")
 
 

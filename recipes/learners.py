@@ -49,6 +49,7 @@ class LocalQuadraticLearner:
             ridge=c.ridge,
             epsilon=c.epsilon,
             bounded=c.get("bounded", True),
+            cache_size=c.get("cache_size", 8192),
             feature_scale=torch.tensor(list(c.feature_scale)),
             angle_dims=ANGLE_DIMS,
         )

@@ -23,7 +23,7 @@ CHECKPOINT = "checkpoint.pt"
 PREVIOUS = "checkpoint.prev.pt"
 # Settings a resume may change: they do not change what the run computes. `episodes` may grow
 # (continuing a run for longer gives the longer run's numbers).
-RESUMABLE_CHANGES = ("run_dir", "resume", "progress", "episodes", "checkpoint_every", "logging.")
+RESUMABLE_CHANGES = ("run_dir", "resume", "progress", "episodes", "checkpoint_every", "logging.", "learner.cache_size")
 
 
 def write_metrics(rows: list[dict], path: Path) -> None:

@@ -38,6 +38,7 @@ def test_the_default_config_passes(tmp_path):
         ("progress=maybe", "progress must be true or false"),
         ("learner.name=transformer", "learner.name must be one of ('local_quadratic', 'mlp')"),
         ("learner.neighbours=0", "learner.neighbours must be an integer >= 1"),
+        ("learner.cache_size=-1", "learner.cache_size must be an integer >= 0, got -1"),
         ("learner.inductive_neighbours=2", "learner.inductive_neighbours must be an integer >= 3"),
         ("learner.ridge=0", "learner.ridge must be a finite number > 0"),
         ("learner.feature_scale=[1,1,1]", "learner.feature_scale must be a list of 4 positive numbers"),

@@ -53,7 +53,9 @@ def test_per_run_scores_and_censoring(synthetic):
     np.testing.assert_array_equal(inductive.to80, [80, 80, 80])
     np.testing.assert_allclose(inductive.area, 0.5)
     best = scored[("local_quadratic", "lob", 8192)]
-    np.testing.assert_array_equal(best.to80, [20, 20, 20])  # 16 rounded up to the next evaluation
+    np.testing.assert_array_equal(best.to80, [16, 16, 16])  # the line reaches 80% at 16, between evaluations 15 and 20
+    on_the_grid = R.scores(R.group(runs)[("local_quadratic", "lob", 8192)], 1, interpolate=False)
+    np.testing.assert_array_equal(on_the_grid.to80, [20, 20, 20])  # the next evaluation
     weak_uniform = scored[("local_quadratic", "uniform", 5)]
     assert weak_uniform.censored80 == 3 and weak_uniform.censored50 == 0
     np.testing.assert_array_equal(weak_uniform.to80, [100, 100, 100])  # censored at the budget
@@ -70,7 +72,7 @@ def verdicts(claims) -> list[str]:
 def test_claims_give_the_known_answers(synthetic):
     scored, _ = scored_of(synthetic)
     claims = R.check_claims(scored, ERRORS, reps=200)
-    assert claims.headline.point == pytest.approx(80 / 20)
+    assert claims.headline.point == pytest.approx(80 / 16)
     assert verdicts(claims) == ["holds", "holds", "holds", "holds"]
     # reversing the accuracy ordering breaks claim (2) and only it
     reversed_errors = {s: 1 - e for s, e in ERRORS.items()}
@@ -148,6 +150,38 @@ def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
         [sys.executable, str(ROOT / "recipes" / "tuned.py"), str(tmp_path)], capture_output=True, text=True, cwd=ROOT
     )
     assert out.stdout.strip() == "learner.inductive_neighbours=40"  # the override the study's next step gets
+
+
+def test_interpolated_crossings_golden():
+    """By hand: the curve 0, 0.2, 0.5, 0.9, 1.0 at episodes 0, 5, 10, 15, 20 crosses 0.8 three
+    quarters of the way from 10 to 15 (0.5 + 0.75 x 0.4 = 0.8), 0.5 at 10 exactly, 0 at once."""
+    run = R.Run("local_quadratic", "lob", 5, 0, np.array([0, 5, 10, 15, 20]), np.array([0.0, 0.2, 0.5, 0.9, 1.0]))
+    assert R.run_episodes_to(run, 0.8, 1) == (13.75, False)
+    assert R.run_episodes_to(run, 0.8, 1, interpolate=False) == (15.0, False)
+    assert R.run_episodes_to(run, 0.5, 1) == (10.0, False)
+    assert R.run_episodes_to(run, 0.0, 1) == (0.0, False)
+    assert R.run_episodes_to(run, 1.01, 1) == (20.0, True)  # never: censored at the budget
+
+
+def test_the_headline_from_per_run_curves_equals_the_one_from_run_directories(synthetic, tmp_path):
+    runs = R.load_runs([synthetic])
+    R.write_curves_csv(runs, tmp_path / "curves.csv")
+    again = R.load_curves(tmp_path / "curves.csv")
+    assert sorted((r.condition, r.seed) for r in again) == sorted((r.condition, r.seed) for r in runs)
+    scored = {c: R.scores(m, 3) for c, m in R.group(runs).items()}
+    from_csv = {c: R.scores(m, 3) for c, m in R.group(again).items()}
+    for cond in scored:
+        np.testing.assert_array_equal(from_csv[cond].area, scored[cond].area)
+        np.testing.assert_array_equal(from_csv[cond].to80, scored[cond].to80)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"curves_csv={tmp_path / 'curves.csv'}", "reps=100",
+         "window=1", f"results_dir={tmp_path / 'results'}", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    row = next(x for x in (tmp_path / "results" / "headline.md").read_text().splitlines() if x.startswith("| local"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[-2].startswith("5.00") and cells[-1].startswith("4.00")  # 80 / 16 interpolated, 80 / 20 on the grid
 
 
 def test_window_average():

@@ -357,3 +357,106 @@ def test_the_replay_step_trains_the_paper_learner_from_the_library_alone():
         replay(episodes[5:].clone())  # another order: refused, not silently re-targeted
     with pytest.raises(TypeError, match="LocalQuadraticQ"):
         LocalQuadraticReplay(torch.nn.Linear(4, 3))
+
+
+# ------------------------------------------------------------------ kept fits (the fit cache)
+
+_BOX_LOW, _BOX_SPAN = torch.tensor([0.0, -3.14, 0.0, -3.14]), torch.tensor([2.0, 6.28, 2.0, 6.28])
+
+
+def _task_states(n, gen):
+    return torch.rand(n, 4, generator=gen) * _BOX_SPAN + _BOX_LOW
+
+
+def _task_memory(n, gen, **kwargs):
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), **kwargs)
+    q.add(_task_states(n, gen), torch.arange(n) % 5, torch.randn(n, 1, generator=gen),
+          torch.randn(n, 4, generator=gen), torch.rand(n, 1, generator=gen))  # fmt: skip
+    return q
+
+
+def _fresh(q):
+    """The same memory with nothing kept: every fit solved anew."""
+    other = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), cache_size=0)
+    other.load_state_dict(q.state_dict())
+    return other
+
+
+def _assert_same_as_fresh(q, queries):
+    value, grad = q.evaluate(queries)
+    fresh_value, fresh_grad = _fresh(q).evaluate(queries)
+    assert torch.equal(value, fresh_value) and torch.equal(grad, fresh_grad)
+
+
+def test_kept_fits_equal_fresh_ones_as_replay_grows_and_retargets_the_memory():
+    """Replay's pattern (new instances, every target rewritten, a few slope weights changed, the
+    same states queried again): bitwise the values and gradients of fits solved anew, while most
+    fits are reused. Without either staleness rule the values differ (checked by hand: by up to
+    18 and 7)."""
+    gen = torch.Generator().manual_seed(0)
+    q = _task_memory(300, gen)
+    queries = _task_states(400, gen)
+    q.evaluate(queries)
+    reused = []
+    for _ in range(6):
+        q.add(_task_states(7, gen), torch.randint(5, (7,), generator=gen), torch.randn(7, 1, generator=gen),
+              torch.randn(7, 4, generator=gen), torch.rand(7, 1, generator=gen))  # fmt: skip
+        weights = q.weights.clone()[:, None]
+        changed = torch.rand(len(q), generator=gen) < 0.02
+        weights[changed] = torch.rand(int(changed.sum()), 1, generator=gen)
+        q.set_targets(torch.randn(len(q), 1, generator=gen), torch.randn(len(q), 4, generator=gen), weights)
+        reused.append(q._cache.valid[: len(q._cache)].float().mean().item())  # fits still valid before the query
+        ask = torch.cat([queries[torch.randperm(400, generator=gen)[:250]], _task_states(30, gen)])
+        _assert_same_as_fresh(q, ask)
+    assert min(reused) > 0.5  # most fits survive an episode's new instances
+
+
+def test_kept_fits_are_dropped_when_the_memory_is_replaced_moved_or_loaded():
+    gen = torch.Generator().manual_seed(1)
+    q = _task_memory(200, gen)
+    queries = _task_states(50, gen)
+    q.evaluate(queries)
+    q.weights = torch.rand(len(q), generator=gen)  # assigned: a new tensor
+    _assert_same_as_fresh(q, queries)
+    q.weights.mul_(0.5)  # changed in place
+    _assert_same_as_fresh(q, queries)
+    q.states = q.states + 0.05
+    _assert_same_as_fresh(q, queries)
+    q.load_state_dict(_task_memory(200, gen).state_dict())
+    _assert_same_as_fresh(q, queries)
+    q.clear()
+    q.add(_task_states(40, gen), torch.arange(40) % 5, torch.randn(40, 1, generator=gen),
+          torch.randn(40, 4, generator=gen), torch.rand(40, 1, generator=gen))  # fmt: skip
+    _assert_same_as_fresh(q, queries)
+
+
+@pytest.mark.parametrize("cache_size", [0, 7, 40])
+def test_a_full_or_absent_cache_gives_the_same_fits(cache_size):
+    gen = torch.Generator().manual_seed(2)
+    q = _task_memory(100, gen, cache_size=cache_size)
+    for batch in (5, 12, 3, 30, 5):  # some batches larger than the cache, some that overflow it
+        queries = _task_states(batch, gen)
+        _assert_same_as_fresh(q, torch.cat([queries, queries[:2]]))  # repeated rows in a batch too
+    assert len(q._cache) <= cache_size
+
+
+def test_bad_cache_size():
+    with pytest.raises(ValueError, match="cache_size"):
+        LocalQuadraticQ(4, 5, cache_size=-1)
+
+
+@pytest.mark.parametrize("many, chunk", [(5, 2), (4096, 3)])
+def test_many_new_instances_at_once_and_chunked_staleness_tests(monkeypatch, many, chunk):
+    """More new instances than ``_MANY_NEW`` empty the kept fits; fewer are tested ``_CHUNK`` at a time."""
+    from ebnn_rl import _fit_cache
+
+    monkeypatch.setattr(_fit_cache, "_MANY_NEW", many)
+    monkeypatch.setattr(_fit_cache, "_CHUNK", chunk)
+    gen = torch.Generator().manual_seed(3)
+    q = _task_memory(150, gen)
+    queries = _task_states(60, gen)
+    q.evaluate(queries)
+    q.add(_task_states(7, gen), torch.arange(7) % 5, torch.randn(7, 1, generator=gen),
+          torch.randn(7, 4, generator=gen), torch.rand(7, 1, generator=gen))  # fmt: skip
+    assert (len(q._cache) == 0) == (7 > many)
+    _assert_same_as_fresh(q, queries)

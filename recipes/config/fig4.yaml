@@ -1,6 +1,7 @@
 # Aggregate sweep run directories into the paper's Fig. 4 (recipes/study.sh runs the whole study).
 #   python recipes/fig4.py [sweep_dirs=[multirun/fig4]] [results_dir=outputs/results]
 #   python recipes/fig4.py results_dir=recipes/results overwrite=true   # replace the committed results
+#   python recipes/fig4.py curves_csv=recipes/results/fig4_curves.csv   # headline.md alone, from per-run curves
 sweep_dirs: [multirun/fig4]
 tuning_dirs:                # validation-start tuning sweeps, tabulated in summary.md
   - multirun/tune_inductive
@@ -8,6 +9,7 @@ tuning_dirs:                # validation-start tuning sweeps, tabulated in summa
   - multirun/tune_mlp_inductive
   - multirun/tune_mlp_ebnn
 results_dir: recipes/results
+curves_csv: null            # per-run curves CSV(s), one path or a list: write headline.md from them alone
 overwrite: false            # never replace the results in results_dir unless asked to
 fig3c: recipes/results/fig3c.csv
 window: 3                   # centred window (evaluation points) for 'episodes to x%', as the paper did

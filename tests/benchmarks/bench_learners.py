@@ -7,6 +7,7 @@ time per batch against the value-only loss, in one run.
 from __future__ import annotations
 
 import argparse
+import time
 
 import torch
 from _timing import timed
@@ -21,7 +22,9 @@ TARGETS = {10_000: 50_000, 50_000: 20_000}  # the speed issue's queries/s per in
 
 
 def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
-    print(f"LocalQuadraticQ, {n_queries} queries, values and gradients for all 5 actions (l = 3, k = 9)")
+    """Fresh queries (a new set each call, so no fit is kept from before), against the same fits
+    on cKDTree's periodic search and on brute-force neighbours, and the fits alone."""
+    print(f"LocalQuadraticQ, {n_queries} fresh queries, values and gradients for all 5 actions (l = 3, k = 9)")
     head = ("KD-tree q/s", "boxsize q/s", "brute q/s", "KD / brute", "fits alone q/s", "KD / target")
     print(f"{'instances/action':>17s}" + "".join(f"{h:>16s}" for h in head))
     torch.manual_seed(0)  # the same memories and queries in every run
@@ -33,7 +36,8 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
         q.add(obs, torch.arange(n) % 5, torch.randn(n, 1), torch.randn(n, 4), torch.rand(n, 1))
         q.evaluate(queries[:1])  # builds the index once, as after every change of the memory
         neighbours = q._brute_force_neighbours(queries)
-        kd = timed(lambda q=q: q.evaluate(queries), repeats)
+        fresh = iter(_states(n_queries * (repeats + 1), torch.Generator().manual_seed(size)).split(n_queries))
+        kd = timed(lambda q=q, fresh=fresh: q.evaluate(next(fresh)), repeats)
         coords = q._search_coordinates(queries)
         assert torch.equal(q._neighbours(coords), q._neighbours(coords, periodic=True)), "the copies are not exact"
         periodic = timed(  # the same fits on cKDTree's own periodic search (boxsize) instead of the copies
@@ -49,6 +53,58 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
         print(f"{size:17,d}" + "".join(f"{c:>16s}" for c in cells))
         build = timed(lambda q=q: (setattr(q, "_trees", None), q._index()), repeats)
         print(f"{'':17s} index rebuild after a change of the memory: {1e3 * build:.1f} ms")
+
+
+def _memory(size: int, seed: int = 0, **kwargs) -> LocalQuadraticQ:
+    """A memory of ``size`` random instances per action in the task's state box (seeded)."""
+    gen = torch.Generator().manual_seed(seed)
+    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), **kwargs)
+    n = size * 5
+    q.add(_states(n, gen), torch.arange(n) % 5, torch.randn(n, 1, generator=gen), torch.randn(n, 4, generator=gen),
+          torch.rand(n, 1, generator=gen))  # fmt: skip
+    return q
+
+
+def _states(n: int, gen) -> torch.Tensor:
+    return torch.rand(n, 4, generator=gen) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
+
+
+def bench_reuse(sizes, sweeps: int) -> None:
+    """Replay's pattern: every stored state queried again after an episode adds 20 instances and
+    every target is rewritten (slope weights kept): the kept fits against none kept
+    (``cache_size=0``), the same memories side by side; then one fresh observation (acting)."""
+    print("\nreplay sweeps: 20 new instances, all targets rewritten, every stored state queried again")
+    print(f"{'instances/action':>17s}{'kept q/s':>14s}{'none kept q/s':>16s}{'kept / none':>14s}{'solved':>10s}")
+    for size in sizes:
+        kept, none = _memory(size), _memory(size, cache_size=0)
+        gen = torch.Generator().manual_seed(1)
+        times = {"kept": 0.0, "none": 0.0}
+        solved = 0
+        for sweep in range(sweeps + 1):
+            new = (_states(20, gen), torch.randint(5, (20,), generator=gen), torch.randn(20, 1, generator=gen),
+                   torch.randn(20, 4, generator=gen), torch.rand(20, 1, generator=gen))  # fmt: skip
+            values = torch.randn(len(kept) + 20, 1, generator=gen)
+            for name, q in (("kept", kept), ("none", none)):
+                q.add(*new)
+                q.set_targets(values, q.slopes.clone(), q.weights[:, None].clone())
+                valid = int(q._cache.valid[: len(q._cache)].sum()) if len(q._cache) else 0
+                start = time.perf_counter()
+                q.evaluate(q.states[:4096])
+                if sweep:  # the first sweep fills the cache
+                    times[name] += time.perf_counter() - start
+                    solved += (len(q._cache) * 5 - valid) if name == "kept" else 0
+        n = min(len(kept), 4096) * sweeps
+        print(f"{size:17,d}{n / times['kept']:14,.0f}{n / times['none']:16,.0f}"
+              f"{times['none'] / times['kept']:13.2f}x{solved / (n * 5):10.1%}")  # fmt: skip
+    print("\none fresh observation (acting), 10,000 instances per action; target 0.3 ms")
+    kept, none = _memory(10_000), _memory(10_000, cache_size=0)
+    gen = torch.Generator().manual_seed(2)
+    for name, q in (("kept", kept), ("none kept", none)):
+        obs = _states(200, gen)
+        q.evaluate(obs[:1])
+        fresh = iter(obs)
+        ms = 1e3 * timed(lambda q=q, fresh=fresh: q.evaluate(next(fresh)[None]), 150)
+        print(f"{name:>17s}{ms:10.3f} ms ({ms / 0.3:.2f}x the target)")
 
 
 def bench_loss(batch: int, repeats: int) -> None:
@@ -88,9 +144,11 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=4096)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--sweeps", type=int, default=5)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     bench_instance_q((1_000, 10_000, 50_000), args.queries, args.repeats)
+    bench_reuse((500, 10_000), args.sweeps)
     bench_loss(args.batch, max(args.repeats, 50))
 
 

@@ -80,13 +80,16 @@ def policy_step_seconds(cfg, steps: int = 300) -> float:
 
 def replay_scaling(cfg, sizes: list[int]) -> dict[int, float]:
     """Seconds of one replay (targets of every stored transition, then the memory re-targeted)
-    with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy."""
+    with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy, as the
+    run does it: the replay after the last episode was added, the two before done already (the
+    first fills the memory, the second queries it)."""
     _, env, rb, learner, policy, _, step_limit = setup(cfg)
     out = {}
     for episode in range(1, max(sizes) + 1):
         rb.extend(T.collect_episode(env, policy, step_limit, episode))
+        if episode + 1 in sizes or episode + 2 in sizes:
+            learner.replay(rb, 1)  # the memory (and its kept fits) as the run holds them before the next episode
         if episode in sizes:
-            learner.replay(rb, 1)  # the memory as the run would hold it
             start = time.perf_counter()
             learner.replay(rb, 1)
             out[episode] = (time.perf_counter() - start, len(rb))
@@ -122,9 +125,15 @@ def main() -> None:
               f"collect / (steps x (env step + policy)) = {collect / (n * (step_s + policy_s)):.2f}x")  # fmt: skip
     if cfg.learner.name == "local_quadratic" and args.replay_sizes:
         sizes = sorted(int(x) for x in args.replay_sizes.split(","))
-        print(f"replay (one sweep, {cfg.weighting}) against stored episodes:")
-        for episodes, (sec, transitions) in replay_scaling(cfg, sizes).items():
-            print(f"  {episodes:5d} episodes ({transitions:6d} transitions): {1e3 * sec:8.1f} ms")
+        kept = replay_scaling(cfg, sizes)
+        with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+            uncached = compose("train", overrides=[*overrides, "learner.cache_size=0", "progress=false"])
+        none = replay_scaling(uncached, sizes)
+        print(f"replay (one sweep, {cfg.weighting}) against stored episodes: fits kept | none kept (cache_size=0)")
+        for episodes, (sec, transitions) in kept.items():
+            other = none[episodes][0]
+            print(f"  {episodes:5d} episodes ({transitions:6d} transitions): {1e3 * sec:8.1f} ms | "
+                  f"{1e3 * other:8.1f} ms  ({other / sec:.2f}x)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,0 +1,130 @@
+"""The local quadratic Q's memory of solved fits (:class:`~ebnn_rl.instance_q.LocalQuadraticQ`).
+
+A fit at query ``x`` for action ``a`` is ``θ = S t``: ``S = (M⁻¹ Xᵀ diag(r))[: 1 + d]`` depends on
+the states and slope weights of the neighbours of ``x`` among ``a``'s instances only, ``t`` on
+their targets. Replay re-targets the same stored transitions after every episode and evaluation
+revisits the same states from the same starts, while the memory grows by a few instances: so
+``S`` is kept per query and action, and reused until one of ``a``'s new instances enters the
+neighbourhood or a neighbour's slope weight changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ebnn_rl.functional import wrap_angle
+
+_MANY_NEW = 4096  # more new instances than this at once: start afresh rather than test each
+_CHUNK = 64  # new instances tested at once against every kept query
+
+
+class FitCache:
+    """Per query (keyed by its bytes) and action: the fit's neighbour positions ``[k]``, its
+    operator ``S [1 + d, k + l·d]``, which of the ``k`` values it used, the trust ``w̄``, the
+    squared distance of the ``k``-th neighbour (inf where the action had fewer), in the fit's
+    metric, and whether it is still valid. At most ``capacity`` queries: when full, the queries
+    asked for least recently make room."""
+
+    FIELDS = ("query", "neighbours", "operator", "fitted", "trust", "reach")
+
+    def __init__(self, capacity: int):
+        if int(capacity) != capacity or capacity < 0:
+            raise ValueError(f"cache_size must be a non-negative integer, got {capacity!r}")
+        self.capacity = int(capacity)
+        self.clear()
+
+    def clear(self) -> None:
+        self.slots: dict[bytes, int] = {}
+        self.keys: list[bytes] = []  # the key of each slot
+        self.used = np.zeros(0, dtype=np.int64)  # when each slot was last asked for
+        self.clock = 0
+        self.fields: dict[str, torch.Tensor] = {}
+        self.valid: torch.Tensor | None = None  # [slots, A]
+        self.memory = None  # (tensor, version) of the memory's fields the slots were checked against
+
+    def __len__(self) -> int:
+        return len(self.slots)
+
+    def lookup(self, keys: list[bytes]) -> np.ndarray:
+        """Slot of each key, -1 where none; the slots found count as asked for now."""
+        slots = np.fromiter((self.slots.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+        self.clock += 1
+        self.used[slots[slots >= 0]] = self.clock
+        return slots
+
+    def make_room(self, n: int) -> None:
+        """Keeps the ``capacity − n`` slots asked for most recently (``n <= capacity``), in a new order."""
+        if len(self) + n <= self.capacity:
+            return
+        keep = np.sort(np.argsort(self.used[: len(self)], kind="stable")[len(self) - (self.capacity - n) :])
+        index = torch.from_numpy(keep).to(self.valid.device)
+        for f in self.fields.values():
+            f[: len(keep)] = f.index_select(0, index)
+        self.valid[: len(keep)] = self.valid.index_select(0, index)
+        self.used[: len(keep)] = self.used[keep]
+        self.keys = [self.keys[i] for i in keep.tolist()]
+        self.slots = {k: i for i, k in enumerate(self.keys)}
+
+    def allocate(self, keys: list[bytes], layout) -> np.ndarray:
+        """Slots for ``keys`` (distinct, not stored; the caller makes room), invalid for every
+        action; ``layout()`` gives an empty tensor ``[0, ...]`` of each field's shape and dtype."""
+        first, size = len(self), len(self) + len(keys)
+        if not self.fields or size > len(self.valid):  # grow geometrically: no copy per call
+            rows = min(self.capacity, max(size, 2 * first, 256))
+            like = layout()
+            grown = {name: f.new_empty(rows, *f.shape[1:]) for name, f in like.items()}
+            valid = torch.zeros(rows, like["trust"].shape[1], dtype=torch.bool, device=like["trust"].device)
+            for name, f in self.fields.items():
+                grown[name][:first] = f[:first]
+            if self.valid is not None:
+                valid[:first] = self.valid[:first]
+            self.fields, self.valid = grown, valid
+            self.used = np.concatenate([self.used[:first], np.zeros(rows - first, dtype=np.int64)])
+        self.valid[first:size] = False
+        self.used[first:size] = self.clock
+        self.keys.extend(keys)
+        self.slots.update(zip(keys, range(first, size)))
+        return np.arange(first, size)
+
+    def store(self, slots: torch.Tensor, actions: torch.Tensor | None, solved: dict[str, torch.Tensor]) -> None:
+        """Writes fits at ``slots [m]`` and marks them valid: of ``actions [m]`` (``solved``: each
+        field with the pairs first and an action dimension of size 1), or of every action (``None``)."""
+        for name, value in solved.items():
+            if name == "query" or actions is None:
+                self.fields[name][slots] = value
+            else:
+                self.fields[name][slots, actions] = value[:, 0]
+        self.valid[slots, slice(None) if actions is None else actions] = True
+
+    def gather(self, slots: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return tuple(self.fields[name].index_select(0, slots) for name in ("neighbours", "operator", "fitted", "trust"))
+
+    def added(self, states: torch.Tensor, actions: torch.Tensor, is_angle, scale) -> None:
+        """New instances ``states [m, d]`` of ``actions [m]``: a query's fit for action ``a`` is
+        stale where one of ``a``'s new instances is no farther than its ``k``-th neighbour (a small
+        tolerance covers rounding between the tree's distances and these)."""
+        if not self.slots or not len(states):
+            return
+        if len(states) > _MANY_NEW:
+            self.clear()
+            return
+        n = len(self)
+        queries, reach = self.fields["query"][:n], self.fields["reach"][:n]
+        for a in torch.unique(actions).tolist():
+            new = states[actions == a].double()
+            for start in range(0, len(new), _CHUNK):  # [slots, chunk, d] differences at a time
+                delta = new[None, start : start + _CHUNK] - queries[:, None]
+                delta = torch.where(is_angle, wrap_angle(delta), delta) / scale
+                nearest = delta.square().sum(-1).amin(-1)
+                self.valid[:n, a] &= nearest > reach[:, a] * (1 + 1e-9) + 1e-12
+
+    def reweighted(self, changed: torch.Tensor, near: int) -> None:
+        """``changed [n]`` marks instances whose slope weight changed: fits that have one among
+        their ``l = near`` nearest are stale (``w`` enters those fits, the others' only through the
+        targets)."""
+        if not self.slots or not changed.any():
+            return
+        n = len(self)
+        neighbours = self.fields["neighbours"][:n, :, :near]
+        self.valid[:n] &= ~(changed[neighbours.clamp_min(0)] & (neighbours >= 0)).any(-1)
