@@ -70,26 +70,22 @@ class FitCache:
         """Slots for ``keys`` (distinct, not stored; the caller makes room), invalid for every
         action; ``layout()`` gives an empty tensor ``[0, ...]`` of each field's shape and dtype."""
         first, size = len(self), len(self) + len(keys)
-        if not self.fields or size > len(self.valid):  # grow geometrically: no copy per call
-            rows = min(self.capacity, max(size, 2 * first, 256))
+        if not self.fields:  # every row at once, never copied: untouched rows take no memory
             like = layout()
-            grown = {name: f.new_empty(rows, *f.shape[1:]) for name, f in like.items()}
-            valid = torch.zeros(rows, like["trust"].shape[1], dtype=torch.bool, device=like["trust"].device)
-            for name, f in self.fields.items():
-                grown[name][:first] = f[:first]
-            if self.valid is not None:
-                valid[:first] = self.valid[:first]
-            self.fields, self.valid = grown, valid
-            self.used = np.concatenate([self.used[:first], np.zeros(rows - first, dtype=np.int64)])
+            self.fields = {name: f.new_empty(self.capacity, *f.shape[1:]) for name, f in like.items()}
+            trust = like["trust"]
+            self.valid = torch.zeros(self.capacity, trust.shape[1], dtype=torch.bool, device=trust.device)
+            self.used = np.zeros(self.capacity, dtype=np.int64)
         self.valid[first:size] = False
         self.used[first:size] = self.clock
         self.keys.extend(keys)
         self.slots.update(zip(keys, range(first, size)))
         return np.arange(first, size)
 
-    def store(self, slots: torch.Tensor, actions: torch.Tensor | None, solved: dict[str, torch.Tensor]) -> None:
-        """Writes fits at ``slots [m]`` and marks them valid: of ``actions [m]`` (``solved``: each
-        field with the pairs first and an action dimension of size 1), or of every action (``None``)."""
+    def store(self, slots, actions: torch.Tensor | None, solved: dict[str, torch.Tensor]) -> None:
+        """Writes fits at ``slots`` (``[m]`` or a slice) and marks them valid: of ``actions [m]``
+        (``solved``: each field with the pairs first and an action dimension of size 1), or of
+        every action (``None``)."""
         for name, value in solved.items():
             if name == "query" or actions is None:
                 self.fields[name][slots] = value

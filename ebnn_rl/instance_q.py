@@ -354,7 +354,7 @@ class LocalQuadraticQ(nn.Module):
             rows = np.fromiter(new.values(), dtype=np.int64, count=len(new))
             solved = self._solve_all(query[rows], self._neighbours(coords[rows]))
             fresh = cache.allocate(list(new), lambda: self._cache_layout(device))
-            cache.store(torch.from_numpy(fresh).to(device), None, dict(zip(cache.FIELDS, solved)))
+            cache.store(slice(fresh[0], fresh[-1] + 1), None, dict(zip(cache.FIELDS, solved)))  # contiguous: copies
             if len(new) == len(query):  # nothing kept was asked for: no gather
                 return self._combine(*solved[1:5])
             slots = cache.lookup(keys)

@@ -144,7 +144,10 @@ def group(runs: list[Run]) -> dict[tuple, list[Run]]:
 
 
 # Settings that do not change what a run computes, and the inductive learner's unused theory.
-_NOT_A_CONDITION = ("seed", "run_dir", "resume", "progress", "checkpoint_every", "logging.", "hydra.")
+_NOT_A_CONDITION = (
+    *("seed", "run_dir", "resume", "progress", "checkpoint_every", "logging.", "hydra."),
+    "learner.cache_size",  # the local quadratic Q's kept fits: the same values either way
+)
 _UNUSED_BY_INDUCTIVE = ("theory_size", "theory.", "explain.")
 
 

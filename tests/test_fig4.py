@@ -262,6 +262,12 @@ def test_runs_with_different_settings_are_never_merged(synthetic, tmp_path):
     with pytest.raises(ValueError, match=r"learner\.inductive_neighbours"):
         R.group(R.load_runs([synthetic, other]))
     R.group(R.load_runs([other]))  # alone they are one condition
+    # a setting that changes no number (the kept fits' cache) does not split a condition
+    path = other / "4" / ".hydra" / "config.yaml"
+    cfg = yaml.safe_load(path.read_text())
+    cfg["learner"]["cache_size"] = 0
+    path.write_text(yaml.safe_dump(cfg))
+    assert len(R.group(R.load_runs([other]))[("local_quadratic", "lob", 8192)]) == 2
 
 
 def test_late_gain_says_whether_a_curve_has_flattened():

@@ -392,7 +392,7 @@ def test_kept_fits_equal_fresh_ones_as_replay_grows_and_retargets_the_memory():
     """Replay's pattern (new instances, every target rewritten, a few slope weights changed, the
     same states queried again): bitwise the values and gradients of fits solved anew, while most
     fits are reused. Without either staleness rule the values differ (checked by hand: by up to
-    18 and 7)."""
+    3.8 without the rule for new instances, 3.2 without the one for changed slope weights)."""
     gen = torch.Generator().manual_seed(0)
     q = _task_memory(300, gen)
     queries = _task_states(400, gen)
