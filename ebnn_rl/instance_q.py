@@ -344,7 +344,7 @@ class LocalQuadraticQ(nn.Module):
         new = {}  # the distinct queries not kept, at their first row
         for i in np.flatnonzero(slots < 0).tolist():
             new.setdefault(keys[i], i)
-        if len(new) > cache.capacity:  # too many to keep: solved and used once
+        if len(set(keys)) > cache.capacity:  # more distinct queries than it holds: solved and used once
             return self._fit_all(query, self._neighbours(coords))
         if len(cache) + len(new) > cache.capacity:  # no room: the least recently asked make way
             cache.make_room(len(new))

@@ -440,6 +440,19 @@ def test_a_full_or_absent_cache_gives_the_same_fits(cache_size):
     assert len(q._cache) <= cache_size
 
 
+@pytest.mark.parametrize("cache_size", [10, 12])
+def test_kept_and_new_queries_together_beyond_or_within_the_room(cache_size):
+    """6 kept queries asked again with 5 new ones: 11 distinct, more than 10 rows (solved and not
+    kept) or within 12 (the 6 kept ones, asked for last, stay while older rows make room)."""
+    gen = torch.Generator().manual_seed(4)
+    q = _task_memory(100, gen, cache_size=cache_size)
+    first = _task_states(8, gen)
+    q.evaluate(first)
+    q.evaluate(_task_states(3, gen))  # older rows to make room from
+    _assert_same_as_fresh(q, torch.cat([first[:6], _task_states(5, gen)]))
+    assert len(q._cache) <= cache_size
+
+
 def test_bad_cache_size():
     with pytest.raises(ValueError, match="cache_size"):
         LocalQuadraticQ(4, 5, cache_size=-1)
