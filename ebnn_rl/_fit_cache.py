@@ -13,8 +13,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ebnn_rl.functional import wrap_angle
-
 _MANY_NEW = 4096  # more new instances than this at once: start afresh rather than test each
 _CHUNK = 64  # new instances tested at once against every kept query
 
@@ -27,6 +25,7 @@ class FitCache:
     asked for least recently make room."""
 
     FIELDS = ("query", "neighbours", "operator", "fitted", "trust", "reach")
+    GATHERED = ("neighbours", "operator", "fitted", "trust")  # what a fit's values are made from
 
     def __init__(self, capacity: int):
         if int(capacity) != capacity or capacity < 0:
@@ -66,12 +65,11 @@ class FitCache:
         self.keys = [self.keys[i] for i in keep.tolist()]
         self.slots = {k: i for i, k in enumerate(self.keys)}
 
-    def allocate(self, keys: list[bytes], layout) -> np.ndarray:
+    def allocate(self, keys: list[bytes], like: dict[str, torch.Tensor]) -> np.ndarray:
         """Slots for ``keys`` (distinct, not stored; the caller makes room), invalid for every
-        action; ``layout()`` gives an empty tensor ``[0, ...]`` of each field's shape and dtype."""
+        action; ``like`` holds each field with the queries first, for its shape and dtype."""
         first, size = len(self), len(self) + len(keys)
         if not self.fields:  # every row at once, never copied: untouched rows take no memory
-            like = layout()
             self.fields = {name: f.new_empty(self.capacity, *f.shape[1:]) for name, f in like.items()}
             trust = like["trust"]
             self.valid = torch.zeros(self.capacity, trust.shape[1], dtype=torch.bool, device=trust.device)
@@ -94,12 +92,13 @@ class FitCache:
         self.valid[slots, slice(None) if actions is None else actions] = True
 
     def gather(self, slots: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        return tuple(self.fields[name].index_select(0, slots) for name in ("neighbours", "operator", "fitted", "trust"))
+        return tuple(self.fields[name].index_select(0, slots) for name in self.GATHERED)
 
-    def added(self, states: torch.Tensor, actions: torch.Tensor, is_angle, scale) -> None:
+    def added(self, states: torch.Tensor, actions: torch.Tensor, delta) -> None:
         """New instances ``states [m, d]`` of ``actions [m]``: a query's fit for action ``a`` is
-        stale where one of ``a``'s new instances is no farther than its ``k``-th neighbour (a small
-        tolerance covers rounding between the tree's distances and these)."""
+        stale where one of ``a``'s new instances is no farther than its ``k``-th neighbour, in the
+        fit's metric ``delta(points, queries)`` (a small tolerance covers rounding between the
+        tree's distances and these)."""
         if not self.slots or not len(states):
             return
         if len(states) > _MANY_NEW:
@@ -108,11 +107,9 @@ class FitCache:
         n = len(self)
         queries, reach = self.fields["query"][:n], self.fields["reach"][:n]
         for a in torch.unique(actions).tolist():
-            new = states[actions == a].double()
+            new = states[actions == a]
             for start in range(0, len(new), _CHUNK):  # [slots, chunk, d] differences at a time
-                delta = new[None, start : start + _CHUNK] - queries[:, None]
-                delta = torch.where(is_angle, wrap_angle(delta), delta) / scale
-                nearest = delta.square().sum(-1).amin(-1)
+                nearest = delta(new[None, start : start + _CHUNK], queries[:, None]).square().sum(-1).amin(-1)
                 self.valid[:n, a] &= nearest > reach[:, a] * (1 + 1e-9) + 1e-12
 
     def reweighted(self, changed: torch.Tensor, near: int) -> None:

@@ -165,7 +165,7 @@ class LocalQuadraticQ(nn.Module):
         self.weights = torch.cat([self.weights, weights])
         self._trees = self._table = None
         if kept:  # the fits the new instances enter are dropped, the rest stay valid
-            self._cache.added(obs, index, self.is_angle, self.feature_scale)
+            self._cache.added(obs, index, self._delta)
             self._checked()
 
     def set_targets(self, value_target, slope_target, slope_weight) -> None:
@@ -352,17 +352,18 @@ class LocalQuadraticQ(nn.Module):
         device = query.device
         if new:  # solved for every action at once, the way acting (one fresh observation) needs it
             rows = np.fromiter(new.values(), dtype=np.int64, count=len(new))
-            solved = self._solve_all(query[rows], self._neighbours(coords[rows]))
-            fresh = cache.allocate(list(new), lambda: self._cache_layout(device))
-            cache.store(slice(fresh[0], fresh[-1] + 1), None, dict(zip(cache.FIELDS, solved)))  # contiguous: copies
+            solved = dict(zip(cache.FIELDS, self._solve_all(query[rows], self._neighbours(coords[rows]))))
+            fresh = cache.allocate(list(new), solved)
+            cache.store(slice(fresh[0], fresh[-1] + 1), None, solved)  # contiguous: copies
             if len(new) == len(query):  # nothing kept was asked for: no gather
-                return self._combine(*solved[1:5])
+                return self._combine(*(solved[name] for name in cache.GATHERED))
             slots = cache.lookup(keys)
-        kept = np.unique(slots[slots < len(cache) - len(new)])  # slots kept from before: some fits may be stale
+        kept, rows = np.unique(slots, return_index=True)  # each slot once, at a row that asks for it
+        older = kept < len(cache) - len(new)  # kept from before: some of their fits may be stale
+        kept, rows = kept[older], rows[older]
         stale, action = np.nonzero(~cache.valid[torch.from_numpy(kept).to(device)].cpu().numpy())
         if len(stale):  # the (query, action) fits to solve again, in one batch
-            first = {s: i for i, s in reversed(list(enumerate(slots.tolist())))}  # a row of each slot
-            rows = np.array([first[s] for s in kept[stale].tolist()], dtype=np.int64)
+            rows = rows[stale]
             neighbours = np.empty((len(stale), 1, self.inductive_neighbours), dtype=np.int64)
             for a in np.unique(action).tolist():
                 neighbours[action == a, 0] = self._action_neighbours(coords[rows[action == a]], a)
@@ -370,21 +371,6 @@ class LocalQuadraticQ(nn.Module):
             to = torch.from_numpy(kept[stale]).to(device), torch.from_numpy(action).to(device)
             cache.store(*to, dict(zip(cache.FIELDS, solved)))
         return self._combine(*cache.gather(torch.from_numpy(slots).to(device)))
-
-    def _cache_layout(self, device) -> dict[str, torch.Tensor]:
-        """Empty tensors of :class:`~ebnn_rl._fit_cache.FitCache`'s fields (per query), as
-        :meth:`_solve` returns them."""
-        d, A, k = self.obs_dim, self.num_actions, self.inductive_neighbours
-        R = k + self.neighbours * d
-        f64 = dict(dtype=torch.float64, device=device)
-        return {
-            "query": torch.empty(0, d, **f64),
-            "neighbours": torch.empty(0, A, k, dtype=torch.long, device=device),
-            "operator": torch.empty(0, A, 1 + d, R, **f64),
-            "fitted": torch.empty(0, A, k, dtype=torch.bool, device=device),
-            "trust": torch.empty(0, A, **f64),
-            "reach": torch.empty(0, A, **f64),
-        }
 
     def _fit_all(self, query: torch.Tensor, neighbours: torch.Tensor):
         """Values and gradients at ``query [N, d]`` from the fits on ``neighbours [N, A, k]``, not kept."""
@@ -424,9 +410,7 @@ class LocalQuadraticQ(nn.Module):
         query = query.double()
         rows = self._packed().index_select(0, neighbours.clamp_min(0).view(-1))  # one gather, ~3x faster than []
         states, _, _, weights = rows.view(n, A, k, -1).split([d, 1, d, 1], dim=-1)
-        delta = states - query[:, None, None, :]
-        # angle differences wrapped (period 0 elsewhere), then scaled: δ_i [N, A, k, d]
-        delta = (delta - self._period * torch.round(delta * self._inv_period)) * self._inv_scale
+        delta = self._delta(states, query[:, None, None, :])  # δ_i [N, A, k, d]
         distance = delta.square().sum(-1)
         kernel = valid / (distance + self.epsilon)  # κ_i: the nearest count most
         kernel = kernel / kernel.sum(-1, keepdim=True).clamp_min(1e-30)
@@ -447,6 +431,12 @@ class LocalQuadraticQ(nn.Module):
         operator = (Xr @ Z).mT  # (M⁻¹ Xᵀ r)[: 1 + d], M symmetric
         reach = torch.where(valid.all(-1), distance[..., -1], torch.inf)
         return query, neighbours, operator, value_w > 0, trust.squeeze(-1), reach
+
+    def _delta(self, points: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+        """``δ = wrap(x_i − x) / σ`` in float64 (angle differences wrapped, period 0 elsewhere),
+        broadcast over ``points`` and ``query``: the fit's metric."""
+        delta = points.double() - query.double()
+        return (delta - self._period * torch.round(delta * self._inv_period)) * self._inv_scale
 
     def _combine(self, neighbours, operator, fitted, trust):
         """``(c, b) = S t`` with the neighbours' current targets ``t`` (:meth:`_solve`), bounded

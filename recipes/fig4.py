@@ -7,7 +7,6 @@ checks the paper's four claims with numbers.
 
 from __future__ import annotations
 
-import collections
 import functools
 from pathlib import Path
 
@@ -26,10 +25,7 @@ def main(cfg: DictConfig) -> None:
         if (out / "headline.md").exists() and not cfg.overwrite:
             raise FileExistsError(f"{out} holds a headline.md already: pass overwrite=true to replace it")
         paths = [cfg.curves_csv] if isinstance(cfg.curves_csv, str) else list(cfg.curves_csv)
-        runs = [run for path in paths for run in R.load_curves(path)]
-        twice = [k for k, n in collections.Counter((r.condition, r.theory_size, r.seed) for r in runs).items() if n > 1]
-        if twice:
-            raise ValueError(f"runs given more than once (condition, theory, seed): {twice[:3]}")
+        runs = R.load_curves(paths)
         out.mkdir(parents=True, exist_ok=True)
         with atomic_write(out / "headline.md") as f:
             f.write(headline(R.group(runs), cfg.window, cfg.reps, " + ".join(paths)))

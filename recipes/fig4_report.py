@@ -274,17 +274,24 @@ def run_episodes_to(run: Run, threshold: float, window: int, interpolate: bool =
     return float(e0 + (threshold - v0) / (v1 - v0) * (e1 - e0)), False
 
 
-def load_curves(path) -> list[Run]:
-    """The runs of a per-run curves CSV (:func:`write_curves_csv`: learner, weighting,
-    theory_size, seed, episode, success_rate), without their settings: everything a run's
-    scores and the claims need."""
+def load_curves(paths) -> list[Run]:
+    """The runs of per-run curves CSVs (one path or several; :func:`write_curves_csv`: learner,
+    weighting, theory_size, seed, episode, success_rate), without their settings: everything a
+    run's scores and the claims need. A run in more than one file is refused (it would count twice)."""
     rows = defaultdict(list)
-    with open(path) as f:
-        for r in csv.DictReader(f):
-            key = (r["learner"], r["weighting"], int(r["theory_size"]), int(r["seed"]))
-            rows[key].append((int(r["episode"]), float(r["success_rate"])))
-    if not rows:
-        raise ValueError(f"{path} holds no curves")
+    for path in [paths] if isinstance(paths, str | Path) else paths:
+        here = defaultdict(list)
+        with open(path) as f:
+            for r in csv.DictReader(f):
+                here[(r["learner"], r["weighting"], int(r["theory_size"]), int(r["seed"]))].append(
+                    (int(r["episode"]), float(r["success_rate"]))
+                )
+        if not here:
+            raise ValueError(f"{path} holds no curves")
+        twice = sorted(set(here) & set(rows))
+        if twice:
+            raise ValueError(f"{path} repeats runs already given (learner, weighting, theory, seed): {twice[:3]}")
+        rows.update(here)
     runs = []
     for (learner, weighting, size, seed), points in rows.items():
         episodes, success = map(np.array, zip(*sorted(points)))

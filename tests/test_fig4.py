@@ -167,6 +167,8 @@ def test_the_headline_from_per_run_curves_equals_the_one_from_run_directories(sy
     runs = R.load_runs([synthetic])
     R.write_curves_csv(runs, tmp_path / "curves.csv")
     again = R.load_curves(tmp_path / "curves.csv")
+    with pytest.raises(ValueError, match="repeats runs already given"):  # pooled twice: counted twice
+        R.load_curves([tmp_path / "curves.csv", tmp_path / "curves.csv"])
     assert sorted((r.condition, r.seed) for r in again) == sorted((r.condition, r.seed) for r in runs)
     scored = {c: R.scores(m, 3) for c, m in R.group(runs).items()}
     from_csv = {c: R.scores(m, 3) for c, m in R.group(again).items()}

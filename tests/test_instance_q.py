@@ -362,6 +362,7 @@ def test_the_replay_step_trains_the_paper_learner_from_the_library_alone():
 # ------------------------------------------------------------------ kept fits (the fit cache)
 
 _BOX_LOW, _BOX_SPAN = torch.tensor([0.0, -3.14, 0.0, -3.14]), torch.tensor([2.0, 6.28, 2.0, 6.28])
+_TASK_Q = {"angle_dims": (1, 3), "feature_scale": torch.tensor([0.3, 1.0, 0.3, 1.0])}  # the task's metric
 
 
 def _task_states(n, gen):
@@ -369,7 +370,7 @@ def _task_states(n, gen):
 
 
 def _task_memory(n, gen, **kwargs):
-    q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), **kwargs)
+    q = LocalQuadraticQ(4, 5, **_TASK_Q, **kwargs)
     q.add(_task_states(n, gen), torch.arange(n) % 5, torch.randn(n, 1, generator=gen),
           torch.randn(n, 4, generator=gen), torch.rand(n, 1, generator=gen))  # fmt: skip
     return q
@@ -377,7 +378,7 @@ def _task_memory(n, gen, **kwargs):
 
 def _fresh(q):
     """The same memory with nothing kept: every fit solved anew."""
-    other = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]), cache_size=0)
+    other = LocalQuadraticQ(4, 5, **_TASK_Q, cache_size=0)
     other.load_state_dict(q.state_dict())
     return other
 

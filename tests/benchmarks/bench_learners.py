@@ -27,13 +27,9 @@ def bench_instance_q(sizes, n_queries: int, repeats: int) -> None:
     print(f"LocalQuadraticQ, {n_queries} fresh queries, values and gradients for all 5 actions (l = 3, k = 9)")
     head = ("KD-tree q/s", "boxsize q/s", "brute q/s", "KD / brute", "fits alone q/s", "KD / target")
     print(f"{'instances/action':>17s}" + "".join(f"{h:>16s}" for h in head))
-    torch.manual_seed(0)  # the same memories and queries in every run
-    queries = torch.rand(n_queries, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
+    queries = _states(n_queries, torch.Generator().manual_seed(0))  # the same memories and queries in every run
     for size in sizes:
-        q = LocalQuadraticQ(4, 5, angle_dims=(1, 3), feature_scale=torch.tensor([0.3, 1.0, 0.3, 1.0]))
-        n = size * 5
-        obs = torch.rand(n, 4) * torch.tensor([2.0, 6.28, 2.0, 6.28]) - torch.tensor([0.0, 3.14, 0.0, 3.14])
-        q.add(obs, torch.arange(n) % 5, torch.randn(n, 1), torch.randn(n, 4), torch.rand(n, 1))
+        q = _memory(size)
         q.evaluate(queries[:1])  # builds the index once, as after every change of the memory
         neighbours = q._brute_force_neighbours(queries)
         fresh = iter(_states(n_queries * (repeats + 1), torch.Generator().manual_seed(size)).split(n_queries))
