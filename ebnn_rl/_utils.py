@@ -1,13 +1,8 @@
-"""Small helpers shared by the TorchRL wrappers (and the recipes' one way of writing a file)."""
+"""Small helpers shared by the TorchRL wrappers (private: what else uses is in ``ebnn_rl.io``)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
-from pathlib import Path
-from typing import IO, TYPE_CHECKING
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # annotations only: the reports import this module without torch
     import torch
@@ -25,23 +20,6 @@ def network_keys(network, observation_key: NestedKey, action_value_key: NestedKe
     return in_key, out_key
 
 
-def flatten(tree: dict, prefix: str = "") -> dict:
-    """A nested dict as one level with dotted keys: ``{"a": {"b": 1}} -> {"a.b": 1}``."""
-    out = {}
-    for key, value in tree.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            out.update(flatten(value, f"{name}."))
-        else:
-            out[name] = value
-    return out
-
-
-def matches(key: str, patterns) -> bool:
-    """Whether a dotted ``key`` is one of ``patterns``: a pattern ending in ``.`` matches every key under it."""
-    return any(key == p or (p.endswith(".") and key.startswith(p)) for p in patterns)
-
-
 def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.Tensor:
     """``tensordict[key]``, or a ``KeyError`` that names the key and who needed it."""
     value = tensordict.get(key, None)
@@ -50,25 +28,15 @@ def require(tensordict: TensorDictBase, key: NestedKey, owner: object) -> torch.
     return value
 
 
-@contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w", **open_kwargs) -> Iterator[IO]:
-    """Writes ``path`` whole or not at all: yields a temporary file beside it, and when the block
-    ends without error flushes it to disk and renames it to ``path`` (one atomic step). A kill
-    or an exception leaves the previous ``path`` untouched and no temporary file behind.
+def renamed_keys(owner: object, tensor_keys, **kwargs: NestedKey):
+    """``tensor_keys`` (an ``_AcceptedKeys`` dataclass) with the keys ``kwargs`` names renamed, as
+    ``set_keys`` does on every keyed module; a name it does not accept is a ``KeyError``."""
+    import dataclasses
 
-        with atomic_write(run_dir / "metrics.csv", newline="") as f: csv.writer(f).writerows(rows)
-        with atomic_write(path, "wb") as f: torch.save(state, f)
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode, **open_kwargs) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from tensordict import unravel_key
+
+    fields = {f.name for f in dataclasses.fields(tensor_keys)}
+    unknown = set(kwargs) - fields
+    if unknown:
+        raise KeyError(f"{type(owner).__name__} has no keys {sorted(unknown)}; accepted: {sorted(fields)}")
+    return dataclasses.replace(tensor_keys, **{k: unravel_key(v) for k, v in kwargs.items()})

@@ -13,6 +13,7 @@ Control", NIPS 5, sections 2.3 (LOB*) and 2.4 (Eq. 1 and its derivative).
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import math
 from collections.abc import Sequence
 
@@ -20,6 +21,7 @@ import torch
 from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 __all__ = [
+    "check_angle_dims",
     "checks_value",
     "input_gradient",
     "model_explanation",
@@ -33,8 +35,9 @@ __all__ = [
     "wrap_angle",
 ]
 
-_VALUE_CHECKS = "host"
 _MODES = ("host", "always", "never")
+# A context variable, not a module global: each thread and asyncio task sees its own setting.
+_VALUE_CHECKS: contextvars.ContextVar[str] = contextvars.ContextVar("ebnn_rl_value_checks", default="host")
 
 
 @contextlib.contextmanager
@@ -46,26 +49,37 @@ def value_checks(mode: str):
 
         with ebnn_rl.functional.value_checks("always"): loss(batch)
     """
-    global _VALUE_CHECKS
     if mode not in _MODES:
         raise ValueError(f"mode must be one of {_MODES}, got {mode!r}")
-    previous, _VALUE_CHECKS = _VALUE_CHECKS, mode
+    token = _VALUE_CHECKS.set(mode)
     try:
         yield
     finally:
-        _VALUE_CHECKS = previous
+        _VALUE_CHECKS.reset(token)
 
 
 def checks_value(tensor: torch.Tensor) -> bool:
     """Whether a value check on ``tensor`` runs now (see :func:`value_checks`)."""
-    if _VALUE_CHECKS == "never" or torch.compiler.is_compiling():
+    mode = _VALUE_CHECKS.get()
+    if mode == "never" or torch.compiler.is_compiling():
         return False
-    return _VALUE_CHECKS == "always" or tensor.device.type == "cpu"
+    return mode == "always" or tensor.device.type == "cpu"
 
 
-def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """``wrap(θ) = π − ((π − θ) mod 2π)`` in (−π, π]; derivative 1 everywhere but at the cut."""
-    return math.pi - torch.remainder(math.pi - angle, 2 * math.pi)
+def wrap_angle(angle):
+    """``wrap(θ) = π − ((π − θ) mod 2π)`` in (−π, π]; derivative 1 everywhere but at the cut.
+    Tensors, numpy arrays and floats alike (``%`` is ``torch.remainder`` / ``np.mod``: the
+    divisor's sign), so the task's numpy code and the library wrap the same way."""
+    return math.pi - (math.pi - angle) % (2 * math.pi)
+
+
+def check_angle_dims(angle_dims, obs_dim: int) -> tuple[int, ...]:
+    """The bearing entries ``angle_dims`` as sorted distinct indices in ``[0, obs_dim)``, or a
+    ``ValueError`` naming them."""
+    dims = tuple(sorted(int(i) for i in angle_dims))
+    if any(not 0 <= i < obs_dim for i in dims) or len(set(dims)) != len(dims):
+        raise ValueError(f"angle_dims must be distinct indices in [0, {obs_dim}), got {tuple(angle_dims)}")
+    return dims
 
 
 def _check_unit_interval(**values) -> None:

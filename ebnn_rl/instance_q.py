@@ -19,7 +19,7 @@ from torch import nn
 from ebnn_rl import keys
 from ebnn_rl._fit_cache import FitCache
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
-from ebnn_rl.functional import _check_finite, checks_value, wrap_angle
+from ebnn_rl.functional import _check_finite, check_angle_dims, checks_value, wrap_angle
 from ebnn_rl.models import action_index
 
 _FIELDS = ("states", "actions", "values", "slopes", "weights")
@@ -101,9 +101,7 @@ class LocalQuadraticQ(nn.Module):
         scale = torch.as_tensor(feature_scale, dtype=torch.float32).expand(obs_dim).clone()
         if (scale <= 0).any():
             raise ValueError(f"feature_scale must be positive, got {scale.tolist()}")
-        angle_dims = tuple(int(i) for i in angle_dims)
-        if any(not 0 <= i < obs_dim for i in angle_dims):
-            raise ValueError(f"angle_dims must be indices in [0, {obs_dim}), got {angle_dims}")
+        angle_dims = check_angle_dims(angle_dims, obs_dim)
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.neighbours, self.inductive_neighbours = int(neighbours), int(inductive_neighbours)
         self.ridge, self.linear_ridge, self.epsilon = float(ridge), float(linear_ridge), float(epsilon)
@@ -127,6 +125,17 @@ class LocalQuadraticQ(nn.Module):
         for name in _FIELDS:  # the memory: buffers, so .to() moves it and state_dict() saves it
             self.register_buffer(name, None)
         self.clear()
+
+    # The fit's constants stay float64 whatever ``.to(dtype)`` / ``.float()`` asks: the fit is
+    # solved in float64 (its quadratic features are ill-conditioned), and a cast would break it.
+    _FLOAT64 = ("_period", "_inv_period", "_scale64", "_inv_scale", "_ridge", "_leading", "_value_map", "_slope_map",
+                "_slope_base")  # fmt: skip
+
+    def _apply(self, fn, recurse=True):
+        super()._apply(fn, recurse)
+        for name in self._FLOAT64:
+            self._buffers[name] = self._buffers[name].double()
+        return self
 
     # -------------------------------------------------------------------------------- memory
 

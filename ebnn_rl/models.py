@@ -16,8 +16,8 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from ebnn_rl._utils import atomic_write
-from ebnn_rl.functional import checks_value, wrap_angle
+from ebnn_rl.functional import check_angle_dims, checks_value, wrap_angle
+from ebnn_rl.io import atomic_write
 
 _FORMAT = "ebnn_rl.ActionModels"
 _FORMAT_VERSION = 1
@@ -58,9 +58,7 @@ class AngleEncoding(nn.Module):
 
     def __init__(self, obs_dim: int, angle_dims=()):
         super().__init__()
-        self.angle_dims = tuple(sorted(int(i) for i in angle_dims))
-        if any(not 0 <= i < obs_dim for i in self.angle_dims) or len(set(self.angle_dims)) != len(self.angle_dims):
-            raise ValueError(f"angle_dims must be distinct indices in [0, {obs_dim}), got {angle_dims}")
+        self.angle_dims = check_angle_dims(angle_dims, obs_dim)
         self.obs_dim, self.out_features = obs_dim, obs_dim + len(self.angle_dims)
         mask = torch.zeros(obs_dim, dtype=torch.bool)
         mask[list(self.angle_dims)] = True
@@ -97,13 +95,11 @@ class ActionModels(nn.Module):
     def __init__(self, obs_dim: int, num_actions: int, hidden: int | Sequence[int] = 12, angle_dims=()):
         super().__init__()
         hidden = (hidden,) if isinstance(hidden, int) else tuple(int(h) for h in hidden)
-        angle_dims = tuple(sorted(int(i) for i in angle_dims))
         if obs_dim <= 0 or num_actions <= 0 or not hidden or min(hidden) <= 0:
             raise ValueError(
                 f"obs_dim, num_actions and hidden must be positive, got {obs_dim}, {num_actions}, {hidden}"
             )
-        if any(not 0 <= i < obs_dim for i in angle_dims) or len(set(angle_dims)) != len(angle_dims):
-            raise ValueError(f"angle_dims must be distinct indices in [0, {obs_dim}), got {angle_dims}")
+        angle_dims = check_angle_dims(angle_dims, obs_dim)
         self.obs_dim, self.num_actions, self.hidden, self.angle_dims = obs_dim, num_actions, hidden, angle_dims
         in_dim = obs_dim + len(angle_dims)
         sizes = (in_dim, *hidden, obs_dim + 1)
@@ -352,7 +348,7 @@ class ActionModels(nn.Module):
         prior = torch.as_tensor(prior, dtype=torch.float32)
         if prior.shape not in ((), (self.num_actions,)) or not (prior >= 0).all():
             raise ValueError(f"prior must be non-negative (one value, or one per action), got {prior.tolist()}")
-        obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
         generator = torch.Generator().manual_seed(seed)
         if warm_start:
             self.renormalise(obs, act, nxt, rew)
@@ -363,7 +359,9 @@ class ActionModels(nn.Module):
         groups = [torch.nonzero(index == a).squeeze(-1) for a in range(self.num_actions)]
         # A Gaussian prior on the weights (MAP): the penalty per example shrinks as 1/n, so a
         # theory trained on few examples stays near the mean prediction instead of overfitting.
-        penalty = prior / torch.tensor([max(len(g), 1) for g in groups], dtype=torch.float32)
+        penalty = prior.to(obs.device) / torch.tensor(
+            [max(len(g), 1) for g in groups], dtype=obs.dtype, device=obs.device
+        )
         opt = torch.optim.Adam(self.parameters(), lr=lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
         bar = _progress(steps, progress)
@@ -392,7 +390,7 @@ class ActionModels(nn.Module):
     def evaluate(self, transitions: TensorDictBase) -> dict[str, float]:
         """Held-out squared error: ``state`` (mean over entries of ``(ŝ' − s')²``, angle
         differences wrapped) and ``reward`` (mean ``(r̂ − r)²``)."""
-        obs, act, nxt, rew = _unpack(transitions, self.obs_dim)
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
         pred_obs, pred_rew = self(obs, act)
         return {
             "state": self.increments(nxt, pred_obs).pow(2).mean().item(),
@@ -461,13 +459,15 @@ class ActionModels(nn.Module):
         return models
 
 
-def _unpack(transitions: TensorDictBase, obs_dim: int):
+def _unpack(transitions: TensorDictBase, obs_dim: int, like: torch.Tensor):
+    """The transitions' tensors, flat, in the dtype and on the device of the models (``like``)."""
     keys = ("observation", "action", ("next", "observation"), ("next", "reward"))
     missing = [k for k in keys if k not in transitions.keys(True)]
     if missing:
         raise KeyError(f"transitions lack the keys {missing}")
     obs, act, nxt, rew = (transitions.get(k) for k in keys)
-    obs, nxt, rew = obs.float().reshape(-1, obs_dim), nxt.float().reshape(-1, obs_dim), rew.float().reshape(-1, 1)
+    obs, nxt, rew = (x.to(like).reshape(-1, n) for x, n in ((obs, obs_dim), (nxt, obs_dim), (rew, 1)))
+    act = act.to(like.device)
     act = act.reshape(len(obs), -1) if act.ndim > transitions.batch_dims else act.reshape(len(obs))
     for name, value in (("observation", obs), (("next", "observation"), nxt), (("next", "reward"), rew)):
         if not torch.isfinite(value).all():
@@ -479,3 +479,100 @@ def _progress(total: int, enabled: bool):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, disable=not enabled, desc="fit", leave=False)
+
+
+def fit_action_models(
+    transitions: TensorDictBase, num_actions: int, hidden, prior, *, steps: int, batch_size: int, lr: float,
+    seed: int, angle_dims=(),
+) -> ActionModels:  # fmt: skip
+    """A fresh :class:`ActionModels` of ``hidden`` units fitted on ``transitions`` (one-hot
+    ``action [N, num_actions]``) under the weight ``prior`` (:meth:`ActionModels.fit`)."""
+    obs_dim = transitions["observation"].shape[-1]
+    models = ActionModels(obs_dim, num_actions, hidden, angle_dims=angle_dims)
+    return models.fit(transitions, steps=steps, batch_size=batch_size, lr=lr, prior=prior, seed=seed)
+
+
+def select_prior(
+    transitions: TensorDictBase, priors, *, folds: int, steps: int, batch_size: int, hidden, lr: float, seed: int,
+    angle_dims=(),
+) -> tuple[float, dict[str, float]]:  # fmt: skip
+    """The weight prior of one theory, chosen from ``priors`` by K-fold cross-validation on its
+    own training ``transitions`` [N] (one-hot ``action [N, A]``, laid out a start at a time: rows
+    ``iA .. iA + A − 1`` are start ``i``'s ``A`` actions, in fold ``i mod K``): the prior with the
+    least mean validation loss (squared errors of the state increments and the reward, each over
+    its spread in ``transitions``) wins. A single prior skips it.
+
+    A prior fixed for every size (``3/n`` per example) shrank the 5-example theory to constants
+    (``J = I``, ``ρ = 0``): no theory at all. Chosen this way, every size gets the prior its own
+    data support. All ``priors x K x A`` fits are one stacked :class:`ActionModels` (a
+    "virtual action" each), trained for ``steps`` steps of ``batch_size`` each.
+
+    Returns ``(prior, {prior: validation loss})``.
+    """
+    priors = [float(p) for p in priors]
+    if not priors:
+        raise ValueError("select_prior: priors is empty")
+    if len(priors) == 1:
+        return priors[0], {}
+    num_actions = transitions["action"].shape[-1]
+    if transitions.batch_size.numel() % num_actions:
+        raise ValueError(
+            f"select_prior: {transitions.batch_size.numel()} transitions are not whole starts of {num_actions} actions"
+        )
+    n_starts = transitions.batch_size.numel() // num_actions
+    folds = min(int(folds), n_starts)
+    fold = torch.arange(transitions.numel()) // num_actions % folds
+    action = transitions["action"].argmax(-1)
+    split = {"train": ([], []), "valid": ([], [])}
+    for p in range(len(priors)):
+        for k in range(folds):
+            virtual = (p * folds + k) * num_actions
+            for name, rows in (("train", fold != k), ("valid", fold == k)):
+                rows = rows.nonzero().squeeze(-1)
+                split[name][0].append(rows)
+                split[name][1].append(virtual + action[rows])
+    n_virtual = len(priors) * folds * num_actions
+    train, valid = (_relabel(transitions, *split[name], n_virtual) for name in ("train", "valid"))
+    per_virtual = torch.tensor(priors).repeat_interleave(folds * num_actions)
+    models = fit_action_models(
+        train, n_virtual, hidden, per_virtual, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+        angle_dims=angle_dims,
+    )  # fmt: skip
+    which = valid["action"].argmax(-1) // (folds * num_actions)
+    scale = _output_scale(models, transitions)
+    with torch.no_grad():
+        pred_obs, pred_rew = models(valid["observation"], valid["action"])
+        error = torch.cat(
+            [models.increments(valid["next", "observation"], pred_obs), pred_rew - valid["next", "reward"]], -1
+        )
+        loss = (error / scale).pow(2).mean(-1)
+    scores = {str(prior): loss[which == p].mean().item() for p, prior in enumerate(priors)}
+    best = min(priors, key=lambda prior: scores[str(prior)])
+    return best, scores
+
+
+def _relabel(transitions: TensorDictBase, rows: list, actions: list, n_virtual: int) -> TensorDictBase:
+    data = transitions[torch.cat(rows)].clone()
+    data["action"] = torch.nn.functional.one_hot(torch.cat(actions), n_virtual)
+    return data
+
+
+def _output_scale(models: ActionModels, transitions: TensorDictBase) -> torch.Tensor:
+    """The spread of the outputs (increments, reward) over all of a size's transitions: one
+    scale for every fold, so that a fold whose own rewards happen to be constant (a floored
+    normaliser) does not dominate the score."""
+    obs, nxt = transitions["observation"], transitions["next", "observation"]
+    out = torch.cat([models.increments(obs, nxt), transitions["next", "reward"]], -1)
+    return out.std(0, correction=0).clamp_min(_STD_FLOOR)
+
+
+def explanation_size(models: ActionModels, transitions: TensorDictBase) -> dict[str, float]:
+    """How far a theory's explanations are from "no theory" on ``transitions``: the mean
+    ``‖J − I‖_F`` of its model Jacobians (0 for a constant increment, i.e. ``s' = s + const``)
+    and the mean ``‖ρ‖`` of its reward gradients (0 for a constant reward head)."""
+    _, _, jac, rho = models.explain(transitions["observation"], transitions["action"])
+    eye = torch.eye(models.obs_dim, dtype=jac.dtype)
+    return {
+        "jacobian_deviation": (jac - eye).norm(dim=(-2, -1)).mean().item(),
+        "reward_gradient_norm": rho.norm(dim=-1).mean().item(),
+    }

@@ -18,8 +18,8 @@ from ebnn_rl import keys
 from ebnn_rl._utils import network_keys, require
 from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
 from ebnn_rl.models import action_index
+from ebnn_rl.transforms import WEIGHTINGS
 
-WEIGHTINGS = ("lob", "uniform", "none")
 PAPER_GAMMA, PAPER_LMBDA = 0.8, 0.7  # Mitchell & Thrun (1993), section 3
 # TorchRL's value-estimator enum, as DQNLoss takes it: each is EBNN's TD(λ) with that λ
 _TRACE = {ValueEstimators.TD0: 0.0, ValueEstimators.TD1: 1.0, ValueEstimators.TDLambda: None}

@@ -14,20 +14,23 @@ ways of using a theory can be compared on equal terms:
 
 How an imagined step ends: the theory has no termination head, and in this task (as in the
 paper's) a reward is non-zero exactly on the step that ends an episode (+1 at the goal, −1 on a
-collision), so a predicted reward with ``|r̂| >= terminal_reward`` (default 0.5, halfway) ends
-the imagined episode as *terminated*; a rollout that reaches its horizon first is *truncated*
+collision), so a predicted reward with ``|r̂| >= terminal_reward`` ends the imagined episode as
+*terminated* (a task's rule, so no default here: the recipe's ``planner.terminal_reward`` is 0.5,
+halfway); a rollout that reaches its horizon first is *truncated*
 (bootstrapped from Q by the TD(λ) targets, like a real episode cut at its step limit).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ebnn_rl import keys
+from ebnn_rl._utils import renamed_keys
 
 __all__ = ["DynaImagination", "LookaheadPolicy", "lookahead_action_values", "predicted_terminal"]
 
@@ -50,7 +53,7 @@ def lookahead_action_values(
     *,
     gamma: float,
     num_actions: int,
-    terminal_reward: float = 0.5,
+    terminal_reward: float,
 ) -> torch.Tensor:
     """Depth-``n`` lookahead through the theory, the learned Q at the leaves:
 
@@ -101,7 +104,7 @@ class LookaheadPolicy(TensorDictModuleBase):
         terminal_reward: ``|r̂|`` at which a predicted step ends the episode.
     """
 
-    def __init__(self, model, action_values, depth: int, *, gamma: float, num_actions: int, terminal_reward=0.5):
+    def __init__(self, model, action_values, depth: int, *, gamma: float, num_actions: int, terminal_reward: float):
         super().__init__()
         if not isinstance(depth, int) or depth < 0:
             raise ValueError(f"depth must be a non-negative integer, got {depth!r}")
@@ -127,26 +130,57 @@ class DynaImagination:
     theory, each from a state drawn uniformly from ``starts``, actions ε-greedy on the current
     ``action_values``. Returned flat in the layout of a real rollout (``observation``, one-hot
     ``action``, ``("next", ...)`` with ``reward``, ``done``, ``terminated``, ``truncated``), each
-    imagined episode its own trajectory id from ``first_traj_id`` on, and ``IMAGINED`` set, so
+    imagined episode its own trajectory id from ``first_traj_id`` on, and ``imagined`` set, so
     that :meth:`extend` can put it into the same replay buffer as the real episodes and train the
-    same learner on both with the same TD(λ) targets.
+    same learner on both with the same TD(λ) targets. Keys are renamable with :meth:`set_keys`.
 
-    Randomness (start states, ε, actions) comes from ``torch``'s global generator, which the
-    training recipe checkpoints: a resumed run imagines the same episodes.
+    Randomness (start states, ε, actions) comes from ``generator`` (on the starts' device), or,
+    when it is ``None``, from torch's global generator (the training recipe's choice: it
+    checkpoints that one, so a resumed run imagines the same episodes). Every tensor is made on
+    the starts' device, so a theory and Q on an accelerator imagine there.
+
+    Args:
+        model: the theory, ``(observation [N, d], action index [N]) -> (next [N, d], reward [N, 1])``.
+        action_values: the learned Q, ``[N, d] -> [N, A]``.
+        rollouts, horizon: imagined episodes per call, and their most steps.
+        num_actions: ``A``.
+        terminal_reward: ``|r̂|`` at which a predicted step ends its episode (the task's rule: see
+            the module's docstring).
+        generator: a ``torch.Generator`` to draw from, or ``None`` (torch's global one).
     """
 
-    IMAGINED = ("dyna", "imagined")
+    @dataclasses.dataclass
+    class _AcceptedKeys:
+        observation: NestedKey = keys.OBSERVATION
+        action: NestedKey = keys.ACTION
+        traj_ids: NestedKey = keys.TRAJ_IDS
+        imagined: NestedKey = ("dyna", "imagined")
+        reward: NestedKey = keys.REWARD
+        done: NestedKey = keys.DONE
+        terminated: NestedKey = keys.TERMINATED
+        truncated: NestedKey = "truncated"
+
+    IMAGINED = _AcceptedKeys.imagined  # the default key; an instance's own is ``tensor_keys.imagined``
 
     def __init__(
-        self, model, action_values, *, rollouts: int, horizon: int, num_actions: int, terminal_reward: float = 0.5
-    ):
+        self, model, action_values, *, rollouts: int, horizon: int, num_actions: int, terminal_reward: float,
+        generator: torch.Generator | None = None,
+    ):  # fmt: skip
         for name, value in (("rollouts", rollouts), ("horizon", horizon), ("num_actions", num_actions)):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         predicted_terminal(torch.zeros(1), terminal_reward)  # checks it
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise TypeError(f"generator must be a torch.Generator or None, got {type(generator).__name__}")
         self.model, self.action_values = model, action_values
         self.rollouts, self.horizon = rollouts, horizon
-        self.num_actions, self.terminal_reward = num_actions, terminal_reward
+        self.num_actions, self.terminal_reward, self.generator = num_actions, terminal_reward, generator
+        self.tensor_keys = self._AcceptedKeys()
+
+    def set_keys(self, **kwargs: NestedKey) -> DynaImagination:
+        """Renames keys, e.g. ``set_keys(imagined="is_imagined")``; unknown names are refused."""
+        self.tensor_keys = renamed_keys(self, self.tensor_keys, **kwargs)
+        return self
 
     @torch.no_grad()
     def __call__(self, starts: torch.Tensor, epsilon: float, first_traj_id: int) -> TensorDict:
@@ -154,8 +188,11 @@ class DynaImagination:
             raise ValueError(f"starts must be a non-empty [N, d] tensor of visited states, got {tuple(starts.shape)}")
         if not 0 <= epsilon <= 1:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
-        obs = starts[torch.randint(len(starts), (self.rollouts,))]
-        alive = torch.ones(self.rollouts, dtype=torch.bool)
+        if self.generator is not None and self.generator.device != starts.device:
+            raise ValueError(f"generator is on {self.generator.device}, the starts on {starts.device}: use one device")
+        device = starts.device
+        obs = starts[torch.randint(len(starts), (self.rollouts,), generator=self.generator, device=device)]
+        alive = torch.ones(self.rollouts, dtype=torch.bool, device=device)
         steps = []
         for t in range(self.horizon):
             action = self._act(obs, epsilon)
@@ -171,48 +208,50 @@ class DynaImagination:
 
     def _act(self, obs: torch.Tensor, epsilon: float) -> torch.Tensor:
         greedy = self.action_values(obs).argmax(-1)
-        explore = torch.rand(len(obs)) < epsilon
-        return torch.where(explore, torch.randint(self.num_actions, (len(obs),)), greedy)
+        g, n, device = self.generator, len(obs), obs.device
+        explore = torch.rand(n, generator=g, device=device) < epsilon
+        return torch.where(explore, torch.randint(self.num_actions, (n,), generator=g, device=device), greedy)
 
     def _layout(self, steps, first_traj_id: int) -> TensorDict:
         """``[rollouts, T]`` steps -> the valid ones, flat, each rollout's steps in order."""
         obs, action, nxt, reward, ends, last, valid = (torch.stack(x, 1) for x in zip(*steps))
-        ids = (first_traj_id + torch.arange(self.rollouts)).unsqueeze(1).expand_as(valid)
-        td = TensorDict(
-            {
-                keys.OBSERVATION: obs,
-                keys.ACTION: torch.nn.functional.one_hot(action, self.num_actions),
-                keys.TRAJ_IDS: ids,
-                self.IMAGINED: torch.ones_like(valid),
-                "next": {
-                    keys.OBSERVATION: nxt,
-                    keys.REWARD: reward,
-                    keys.DONE: last.unsqueeze(-1),
-                    keys.TERMINATED: ends.unsqueeze(-1),
-                    "truncated": (last & ~ends).unsqueeze(-1),
-                },
-            },
-            batch_size=valid.shape,
-        )
+        ids = (first_traj_id + torch.arange(self.rollouts, device=obs.device)).unsqueeze(1).expand_as(valid)
+        k = self.tensor_keys
+        td = TensorDict(batch_size=valid.shape, device=obs.device)
+        td.set(k.observation, obs)
+        td.set(k.action, torch.nn.functional.one_hot(action, self.num_actions))
+        td.set(k.traj_ids, ids)
+        td.set(k.imagined, torch.ones_like(valid))
+        td.set(("next", k.observation), nxt)
+        td.set(("next", k.reward), reward)
+        td.set(("next", k.done), last.unsqueeze(-1))
+        td.set(("next", k.terminated), ends.unsqueeze(-1))
+        td.set(("next", k.truncated), (last & ~ends).unsqueeze(-1))
         return td[valid]  # row-major: rollout by rollout, each in time order
 
     def extend(self, rb, epsilon: float) -> int:
         """Imagines ``rollouts`` episodes from the real states stored in ``rb`` (those not marked
-        ``IMAGINED``) and appends them to it, their trajectory ids after every stored one; returns
-        how many imagined transitions were added. The real episodes must carry ``IMAGINED`` too
+        ``imagined``) and appends them to it, their trajectory ids after every stored one; returns
+        how many imagined transitions were added. The real episodes must carry ``imagined`` too
         (``False``: see :meth:`mark_real`), as a replay buffer's storage holds one set of keys."""
         if not len(rb):
             raise ValueError("the replay buffer holds no real transitions to imagine from")
         data = rb[: len(rb)]
-        if self.IMAGINED not in data.keys(True):
-            raise KeyError(f"stored transitions lack {self.IMAGINED!r}: mark real episodes with mark_real() first")
-        real = ~data[self.IMAGINED].reshape(-1)
-        imagined = self(data[keys.OBSERVATION][real], epsilon, int(data[keys.TRAJ_IDS].max()) + 1)
+        if self.tensor_keys.imagined not in data.keys(True):
+            raise KeyError(
+                f"stored transitions lack {self.tensor_keys.imagined!r}: mark real episodes with mark_real() first"
+            )
+        starts = self.real(data)[self.tensor_keys.observation]
+        imagined = self(starts, epsilon, int(data[self.tensor_keys.traj_ids].max()) + 1)
         rb.extend(imagined)
         return imagined.numel()
 
-    @classmethod
-    def mark_real(cls, episode: TensorDictBase) -> TensorDictBase:
-        """Sets ``IMAGINED = False`` on a real episode before it is stored beside imagined ones."""
-        episode.set(cls.IMAGINED, torch.zeros(episode.shape, dtype=torch.bool))
+    def real(self, data: TensorDictBase) -> TensorDictBase:
+        """The real transitions of ``data`` (all of them where none is marked ``imagined``)."""
+        key = self.tensor_keys.imagined
+        return data[~data[key].reshape(-1)] if key in data.keys(True) else data
+
+    def mark_real(self, episode: TensorDictBase) -> TensorDictBase:
+        """Sets ``imagined = False`` on a real episode before it is stored beside imagined ones."""
+        episode.set(self.tensor_keys.imagined, torch.zeros(episode.shape, dtype=torch.bool, device=episode.device))
         return episode

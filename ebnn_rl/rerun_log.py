@@ -2,7 +2,7 @@
 
 Entity tree (the default blueprint mounts it):
 
-* ``arena/walls``, ``arena/obstacle``, ``arena/goal`` — static;
+* ``arena/...`` — the task's static picture, drawn by the task (``envs.picture.log_arena``);
 * ``episode/observed`` (path), ``episode/predicted`` (post-facto predicted next positions, with
   lines from each observed next position), ``episode/slope`` (``∂Q(s_t, a_t)/∂(x, y)`` arrows);
 * ``explanation/{accuracy,slope_weight,value_target,q_value}`` per step;
@@ -11,8 +11,8 @@ Entity tree (the default blueprint mounts it):
 Timelines: ``env_step`` (environment steps across the run, the default), ``episode``, ``step``
 (within an episode) and ``update`` (the logger's default for scalars).
 
-Nothing here knows the task: the arena geometry and the local-view-to-world map come in as
-arguments, so any TorchRL env with a 2-D picture can be recorded.
+Nothing here knows the task: its picture is the task's own, and the local-view-to-world map comes
+in as an argument, so any TorchRL env with a 2-D picture can be recorded.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ import contextlib
 import os
 import uuid
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
@@ -31,21 +30,9 @@ from tensordict import TensorDictBase
 from torchrl.record.loggers import Logger
 
 from ebnn_rl import keys
-from ebnn_rl._utils import flatten
+from ebnn_rl.io import flatten
 
 APP_ID = "ebnn_rl"
-
-
-@dataclass(frozen=True)
-class ArenaPicture:
-    """What :func:`log_arena` draws: a square of half-width ``size``, a square obstacle of
-    half-width ``obstacle_size`` at ``obstacle``, a goal circle of ``goal_radius`` at ``goal``."""
-
-    size: float
-    obstacle: tuple[float, float]
-    obstacle_size: float
-    goal: tuple[float, float]
-    goal_radius: float
 
 
 def default_blueprint(size: float = 1.0) -> rrb.Blueprint:
@@ -167,23 +154,6 @@ def get_logger(logger_type: str, log_dir: str, exp_name: str, **kwargs) -> Logge
     from torchrl.record.loggers import get_logger as torchrl_get_logger
 
     return torchrl_get_logger(logger_type, log_dir, exp_name, **kwargs)
-
-
-def log_arena(recording: rr.RecordingStream, arena: ArenaPicture) -> None:
-    """The static arena: walls as a closed line strip, the obstacle box, the goal circle."""
-    s = arena.size
-    walls = np.array([[-s, -s], [s, -s], [s, s], [-s, s], [-s, -s]])
-    recording.log("arena/walls", rr.LineStrips2D([walls], colors=[[90, 90, 100]], radii=0.01), static=True)
-    recording.log(
-        "arena/obstacle",
-        rr.Boxes2D(centers=[arena.obstacle], half_sizes=[[arena.obstacle_size] * 2], colors=[[160, 80, 80]]),
-        static=True,
-    )
-    recording.log(
-        "arena/goal",
-        rr.Ellipses2D(centers=[arena.goal], half_sizes=[[arena.goal_radius] * 2], colors=[[80, 170, 80]]),
-        static=True,
-    )
 
 
 def log_explanation(

@@ -16,8 +16,10 @@ from torchrl.envs.transforms import Compose, Transform
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
-from ebnn_rl._utils import require
+from ebnn_rl._utils import renamed_keys, require
 from ebnn_rl.models import ActionModels
+
+WEIGHTINGS = ("lob", "uniform", "none")  # how slopes are trusted: LOB*, always, never (AccuracyWeighting, EBNNLoss)
 
 
 class _OffEnv(Transform):
@@ -52,11 +54,7 @@ class _KeyedTransform(_OffEnv):
 
     def set_keys(self, **kwargs: NestedKey) -> _KeyedTransform:
         """Renames keys, e.g. ``set_keys(accuracy=("ebnn", "c"))``; unknown names are refused."""
-        fields = {f.name for f in dataclasses.fields(self._AcceptedKeys)}
-        unknown = set(kwargs) - fields
-        if unknown:
-            raise KeyError(f"{type(self).__name__} has no keys {sorted(unknown)}; accepted: {sorted(fields)}")
-        self.tensor_keys = dataclasses.replace(self.tensor_keys, **{k: unravel_key(v) for k, v in kwargs.items()})
+        self.tensor_keys = renamed_keys(self, self.tensor_keys, **kwargs)
         self._sync_keys()
         return self
 
@@ -216,8 +214,6 @@ class AccuracyWeighting(_KeyedTransform):
     the episode. Not inside an env. ``"uniform"`` and ``"none"`` need no future and run anywhere.
     """
 
-    MODES = ("lob", "uniform", "none")
-
     @dataclasses.dataclass
     class _AcceptedKeys:
         accuracy: NestedKey = keys.ACCURACY
@@ -226,8 +222,8 @@ class AccuracyWeighting(_KeyedTransform):
 
     def __init__(self, mode: str = "lob"):
         super().__init__()
-        if mode not in self.MODES:
-            raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
+        if mode not in WEIGHTINGS:
+            raise ValueError(f"mode must be one of {WEIGHTINGS}, got {mode!r}")
         self.mode = mode
         self._init_keys()
 

@@ -32,8 +32,13 @@ from dm_control.suite import base
 from dm_control.utils import containers
 from dm_env import specs
 
+from ebnn_rl.functional import wrap_angle  # one wrap for the task's numpy and the library's torch
+
 N_SUB_STEPS = 25
 DEFAULT_TURN_ANGLES = (-90.0, -45.0, 0.0, 45.0, 90.0)
+# The task's facts, for whatever models it: an observation is the local view (d_goal, θ_goal,
+# d_obstacle, θ_obstacle), whose bearings (dims 1 and 3) wrap at ±π; one action per turn angle.
+OBS_DIM, ANGLE_DIMS, NUM_ACTIONS = 4, (1, 3), len(DEFAULT_TURN_ANGLES)
 _WALL_THICKNESS = 0.05
 _WALLS = ("wall_north", "wall_south", "wall_east", "wall_west")
 # Streams for start-pose sets; training starts come from the task's own RandomState instead.
@@ -41,11 +46,6 @@ _SPLIT_STREAMS = {"test": 0x7E57, "validation": 0x7A1D}
 _MAX_REJECTIONS = 10_000
 
 SUITE = containers.TaggedTasks()
-
-
-def wrap_angle(angle):
-    """Wraps angles to (−π, π] (works on floats and numpy arrays)."""
-    return np.pi - np.mod(np.pi - angle, 2 * np.pi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +86,7 @@ class Arena:
         view = np.empty(delta.shape)  # [..., 2 centres, (distance, bearing)]
         view[..., 0] = np.hypot(delta[..., 0], delta[..., 1])
         view[..., 1] = wrap_angle(np.arctan2(delta[..., 1], delta[..., 0]) - pose[..., 2:3])
-        return view.reshape(*pose.shape[:-1], 4)
+        return view.reshape(*pose.shape[:-1], OBS_DIM)
 
     def pose_from_local_view(self, observation) -> np.ndarray:
         """Local view ``[..., 4]`` -> pose ``[..., 3]``, the inverse of :meth:`local_view`.
@@ -120,16 +120,6 @@ class Arena:
             r2 = np.maximum((u**2).sum(-1, keepdims=True), 1e-12)
             rows += [-u / np.sqrt(r2), np.stack([u[..., 1], -u[..., 0]], -1) / r2]
         return np.stack(rows, axis=-2)
-
-    def picture(self) -> dict:
-        """The geometry :class:`ebnn_rl.rerun_log.ArenaPicture` draws."""
-        return {
-            "size": self.size,
-            "obstacle": self.obstacle,
-            "obstacle_size": self.obstacle_size,
-            "goal": self.goal,
-            "goal_radius": self.goal_radius,
-        }
 
     def is_free(self, xy) -> np.ndarray:
         """Whether the agent placed at ``xy [..., 2]`` touches neither a wall nor the obstacle."""
@@ -356,7 +346,7 @@ class Navigation(base.Task):
 
 
 def observe(tasks, physics) -> np.ndarray:
-    """The observations ``[n, 4]`` (float32) of ``n`` envs of one arena, ``tasks[i]`` seeing
+    """The observations ``[n, OBS_DIM]`` (float32) of ``n`` envs of one arena, ``tasks[i]`` seeing
     ``physics[i]``: the local views computed at once, then each task's observation noise drawn
     from its own stream. :meth:`Navigation.get_observation` is the case ``n = 1``."""
     if not len(tasks) == len(physics) > 0:
@@ -369,8 +359,8 @@ def observe(tasks, physics) -> np.ndarray:
     views = arena.local_view(poses)
     for view, task in zip(views, tasks):
         if task.observation_noise:
-            view += task.random.normal(0.0, task.observation_noise, size=4)
-            view[[1, 3]] = wrap_angle(view[[1, 3]])
+            view += task.random.normal(0.0, task.observation_noise, size=OBS_DIM)
+            view[list(ANGLE_DIMS)] = wrap_angle(view[list(ANGLE_DIMS)])
     return views.astype(np.float32)
 
 

@@ -30,7 +30,7 @@ def collect_transitions(n_per_action: int, seed: int = 0, *, stream: str = "trai
     env = navigation.reach(random=random, **task_kwargs)
     task, num_actions = env.task, len(env.task.turns)
     n = n_per_action * num_actions
-    obs, nxt = np.empty((n, 4), np.float32), np.empty((n, 4), np.float32)
+    obs, nxt = np.empty((n, navigation.OBS_DIM), np.float32), np.empty((n, navigation.OBS_DIM), np.float32)
     reward, terminated = np.empty((n, 1), np.float32), np.empty((n, 1), bool)
     actions = np.tile(np.arange(num_actions), n_per_action)
     for i in range(n_per_action):

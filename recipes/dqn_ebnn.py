@@ -42,7 +42,8 @@ from torchrl.record.loggers import generate_exp_name, get_logger
 from ebnn_rl import AccuracyWeighting, AngleEncoding, EBNNLoss, ModelJacobianExplainer, WholeEpisodes
 from envs import make_env as make_navigation_env
 from envs import navigation, test_starts
-from recipes.domain_theory import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM, load_theory
+from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
+from recipes.theories import load_theory
 
 # ====================================================================
 # Environment, model and evaluation utils (utils_cartpole.py's)

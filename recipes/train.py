@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 def main(cfg: DictConfig) -> None:
     # imported here, in the job: a sweep's launcher process only composes configs, and torch,
     # TorchRL and dm_control (about 4 s) load in the processes that run
-    from recipes.train_run import run
+    from recipes.run.loop import run
 
     run(cfg)
 

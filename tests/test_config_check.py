@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from recipes.config_check import check_config
+from recipes.run.checks import check_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config"
 

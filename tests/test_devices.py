@@ -3,6 +3,8 @@ dtype, and the explainer, estimator and loss run under torch.compile (CPU)."""
 
 from __future__ import annotations
 
+import threading
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -71,6 +73,13 @@ def test_to_moves_every_tensor(name):
     assert all(t.device.type == "meta" for t in [*module.parameters(), *module.buffers()])
 
 
+def test_the_local_quadratic_fit_stays_float64_under_a_cast():
+    q, obs = modules()["LocalQuadraticQ"], torch.randn(3, 4)
+    expected = q.action_values(obs)
+    q.double().float()  # main: the fit's float64 constants cast to float32, then a dtype error in the fit
+    torch.testing.assert_close(q.action_values(obs), expected)
+
+
 def test_float64_end_to_end():
     theory = ActionModels(4, 5, 12, angle_dims=(1, 3)).double()
     td = episode().apply(lambda x: x.double() if x.is_floating_point() else x)
@@ -91,6 +100,16 @@ def test_value_checks_follow_the_switch():
         assert torch.isnan(explainer(bad.clone())[keys.ACCURACY]).any()
     with pytest.raises(ValueError, match="mode must be one of"), F.value_checks("sometimes"):
         pass
+
+
+def test_value_checks_are_set_per_thread():
+    seen = []
+    with F.value_checks("never"):
+        other = threading.Thread(target=lambda: seen.append(F.checks_value(torch.zeros(1))))
+        other.start()
+        other.join()
+        assert not F.checks_value(torch.zeros(1))
+    assert seen == [True]  # the other thread kept the default: a module global would have leaked "never"
 
 
 def test_explainer_estimator_and_loss_run_under_torch_compile():
@@ -129,3 +148,27 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
             torch.testing.assert_close(out["loss_slope"], ref["loss_slope"])
             for a, b in zip(compiled, eager):
                 torch.testing.assert_close(a, b)
+
+
+DEVICES = ["cpu", *(["cuda"] if torch.cuda.is_available() else [])]
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_planning_and_refinement_in_the_theorys_device_and_dtype(device):
+    from test_planning import library_pieces
+
+    from ebnn_rl.planning import DynaImagination, LookaheadPolicy
+    from ebnn_rl.refinement import TheoryRefinement
+
+    theory, q, real = library_pieces(torch.float64, device)
+    dyna = DynaImagination(theory, q.action_values, rollouts=4, horizon=3, num_actions=5, terminal_reward=0.5)
+    imagined = dyna(real["observation"], epsilon=0.5, first_traj_id=0)  # main: CPU tensors beside the theory's
+    assert imagined.device.type == device and imagined["observation"].dtype == torch.float64
+    assert all(t.device.type == device for t in imagined.values(True, True))
+    policy = LookaheadPolicy(theory, q.action_values, 2, gamma=0.8, num_actions=5, terminal_reward=0.5)
+    assert policy(real[:3].select("observation"))["action_value"].dtype == torch.float64
+    refinement = TheoryRefinement(theory, real, prior=theory.metadata.get("prior", 1.0), steps=5, batch_size=16)
+    before = [w.detach().clone() for w in theory.weights]
+    refinement.refine(real)
+    assert all(w.dtype == torch.float64 and w.device.type == device for w in theory.weights)
+    assert any(not torch.equal(a, w) for a, w in zip(before, theory.weights))  # it refitted

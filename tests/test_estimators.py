@@ -119,11 +119,14 @@ def test_target_params_are_used():
 
 
 def test_set_keys():
+    default = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())(trajectories())
     td = trajectories()
     td.rename_key_(keys.MODEL_JACOBIAN, ("x", "J"))
     est = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net())
     est.set_keys(model_jacobian=("x", "J"), slope_target=("x", "slope"))
-    assert ("x", "slope") in est(td).keys(True)
+    out = est(td)
+    torch.testing.assert_close(out["x", "slope"], default[keys.SLOPE_TARGET])  # read from and written to the new keys
+    assert keys.SLOPE_TARGET not in out.keys(True)
 
 
 def test_bad_input():

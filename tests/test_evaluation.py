@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from envs import navigation
-from recipes.evaluation import Evaluator
+from envs.evaluation import Evaluator
 
 TURNS = torch.deg2rad(torch.tensor(navigation.DEFAULT_TURN_ANGLES))
 

@@ -13,9 +13,10 @@ import pytest
 import yaml
 from _runs import ramp, write_run
 
-from recipes import fig4_report as R
+from recipes.studies import common as R
 
 ROOT = Path(__file__).resolve().parents[1]
+FIG4_REPORT = ROOT / "recipes" / "studies" / "fig4" / "report.py"
 
 
 SIZES_AND_REACH = ((5, 100), (13, 90), (80, 60), (510, 40), (8192, 20))
@@ -131,8 +132,6 @@ def test_iqm_and_probability_of_improvement_are_bitwise_rliables():
 
 
 def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
-    from recipes.fig4 import tuning_table
-
     for k, reach in ((9, 80), (40, 30)):
         for seed in (100, 101, 102):
             folder = tmp_path / f"k{k}/{seed}"
@@ -141,13 +140,16 @@ def test_tuning_table_lists_every_setting_and_the_one_kept(tmp_path):
             cfg = yaml.safe_load(path.read_text())
             cfg["learner"]["inductive_neighbours"] = k
             path.write_text(yaml.safe_dump(cfg))
-    lines = tuning_table(R.load_runs([tmp_path]))
+    lines = R.tuning_table(R.load_runs([tmp_path]))
     rows = [x for x in lines if x.startswith("| 9 ") or x.startswith("| 40 ")]
     assert len(rows) == 2 and rows[1].endswith("| yes |") and not rows[0].endswith("| yes |")
     assert "| 3 |" in rows[0]  # three seeds behind each setting
     assert R.kept_setting(R.load_runs([tmp_path])) == {"learner.inductive_neighbours": 40}
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "tuned.py"), str(tmp_path)], capture_output=True, text=True, cwd=ROOT
+        [sys.executable, str(ROOT / "recipes" / "studies" / "tuned.py"), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
     )
     assert out.stdout.strip() == "learner.inductive_neighbours=40"  # the override the study's next step gets
 
@@ -176,7 +178,7 @@ def test_the_headline_from_per_run_curves_equals_the_one_from_run_directories(sy
         np.testing.assert_array_equal(from_csv[cond].area, scored[cond].area)
         np.testing.assert_array_equal(from_csv[cond].to80, scored[cond].to80)
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"curves_csv={tmp_path / 'curves.csv'}", "reps=100",
+        [sys.executable, str(FIG4_REPORT), f"curves_csv={tmp_path / 'curves.csv'}", "reps=100",
          "window=1", f"results_dir={tmp_path / 'results'}", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
@@ -220,7 +222,7 @@ def test_quick_sweep_end_to_end(tmp_path):
     fig3c.write_text("examples_per_action,state_error,reward_error\n5,0.02,0.15\n80,0.007,0.12\n")
     results = tmp_path / "results"
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
+        [sys.executable, str(FIG4_REPORT), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
          f"fig3c={fig3c}", "reps=100", "tuning_dirs=[]", f"hydra.run.dir={tmp_path / 'fig4_out'}"],
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
@@ -231,7 +233,7 @@ def test_quick_sweep_end_to_end(tmp_path):
     assert "Headline ratio" in summary and "(1) EBNN beats inductive learning" in summary
     assert "## Where the runs' time went" in summary  # every run's timing.json, summed
     again = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "fig4.py"), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
+        [sys.executable, str(FIG4_REPORT), f"sweep_dirs=[{sweep}]", f"results_dir={results}",
          f"fig3c={fig3c}", "reps=100", "tuning_dirs=[]", f"hydra.run.dir={tmp_path / 'fig4_out2'}"],
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip

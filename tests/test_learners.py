@@ -13,7 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from ebnn_rl import keys
-from recipes.learners import LocalQuadraticLearner, stored
+from recipes.run.learners import LocalQuadraticLearner, stored
 
 CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config"
 
@@ -63,7 +63,7 @@ def test_the_neural_q_is_continuous_across_the_bearing_cut():
     with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
         cfg = compose("train", overrides=["learner=mlp"])
     from envs.torchrl_env import make_env
-    from recipes.learners import MLPLearner
+    from recipes.run.learners import MLPLearner
 
     learner = MLPLearner(cfg, make_env(seed=0).action_spec)
     below = torch.tensor([[0.5, math.pi - 1e-4, 0.4, 0.3], [0.5, 0.3, 0.4, math.pi - 1e-4]])
@@ -86,7 +86,7 @@ def test_the_neural_policy_reads_the_network_it_is_told_to(act_with):
     with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
         cfg = compose("train", overrides=["learner=mlp", f"learner.act_with={act_with}"])
     from envs.torchrl_env import make_env
-    from recipes.learners import MLPLearner
+    from recipes.run.learners import MLPLearner
 
     env = make_env(seed=0)
     learner = MLPLearner(cfg, env.action_spec)

@@ -6,9 +6,8 @@ import _runs
 import pytest
 from _runs import EPISODES, ramp
 
-from recipes import fig4_report as R
-from recipes import lifelong_report as L
-from recipes import model_based_report as M
+from recipes.studies import common as R
+from recipes.studies.lifelong import tables as L
 
 
 def write_run(folder, *, refinement="none", task=None, theory_errors=None, **kwargs):
@@ -36,7 +35,7 @@ def study(tmp_path):
 
 def conditions(folder):
     runs = R.load_runs([folder])
-    return L.conditions(M.group(runs, key=L.key_of(L.task_names())), window=1, reps=200)
+    return L.conditions(R.group(runs, key=L.key_of(L.task_names()), sort=True), window=1, reps=200)
 
 
 def test_conditions_by_refinement_and_task(study):

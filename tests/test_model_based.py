@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from _runs import EPISODES, ramp
 
-from recipes import fig4_report as R
-from recipes import model_based_report as M
+from recipes.studies import common as R
+from recipes.studies.model_based import tables as M
 
 
 def write_run(folder, *, planner=None, noise=None, **kwargs):
@@ -47,7 +47,7 @@ def study(tmp_path):
 
 def test_conditions_split_by_method_theory_and_noise(study):
     fig4, today = (R.load_runs([d]) for d in study)
-    groups = M.group(fig4 + today)
+    groups = R.group(fig4 + today, key=M.condition, sort=True)
     assert set(groups) == {
         ("local_quadratic", "none", None, 0.0),
         ("local_quadratic", "lob", 5, 0.0),
@@ -66,11 +66,11 @@ def test_a_planner_run_with_other_settings_is_refused(study, tmp_path):
     write_run(tmp_path / "other", weighting="none", planner=other, theory_size=5, seed=9, success=ramp(90))
     runs = R.load_runs([*study, tmp_path / "other"])
     with pytest.raises(ValueError, match=r"planner\.rollouts"):
-        M.group(runs)
+        R.group(runs, key=M.condition, sort=True)
 
 
 def test_decisions_and_table_give_the_known_answers(study, tmp_path):
-    table = M.rows(M.group(R.load_runs(list(study))), window=1, reps=200)
+    table = M.rows(R.group(R.load_runs(list(study)), key=M.condition, sort=True), window=1, reps=200)
     by = {(r.method, r.theory, r.noise): r for r in table}
     best, weak = by[("lob", 8192, 0.0)], by[("dyna", 5, 0.0)]
     assert best.to80.point == 20 and best.censored80 == 0

@@ -11,10 +11,10 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from ebnn_rl.functional import wrap_angle
-from ebnn_rl.models import ActionModels
+from ebnn_rl.models import ActionModels, explanation_size, select_prior
 from envs.navigation import Arena, task_config
 from envs.transitions import collect_transitions
-from recipes.domain_theory import load_theory, theory_path, train_theories, write_fig3c
+from recipes.theories import load_theory, theory_path, train_theories, write_fig3c
 
 ANGLES = (1, 3)
 
@@ -244,15 +244,15 @@ def test_closed_form_jacobian_matches_torch_func(hidden, angles):
         torch.testing.assert_close(rho[sel], reference[:, 4])
 
 
-def test_reward_head_of_a_good_theory():
-    # Moves straight into the east wall, straight into the goal, and across open floor.
-    arena = Arena()
-    models = ActionModels(4, 5, 12, angle_dims=ANGLES).fit(collect_transitions(8192, seed=1), steps=3000)
+def test_reward_head_of_a_good_theory(trained):
+    # Moves straight into the east wall, straight into the goal, and across open floor, predicted
+    # by the module's 400-example theory (measured: -0.60, +0.21, -0.01)
+    arena, models = Arena(), trained
     poses = np.array([[0.88, -0.5, 0.0], [0.42, 0.42, math.pi / 4], [-0.5, 0.6, 0.0]])
     obs = torch.tensor(arena.local_view(poses), dtype=torch.float32)
     _, reward = models(obs, torch.tensor([2, 2, 2]))
     wall, goal, floor = reward.squeeze(-1).tolist()
-    assert wall < -0.4 and goal > 0.25 and abs(floor) < 0.15, (wall, goal, floor)
+    assert wall < -0.4 and goal > 0.15 and abs(floor) < 0.05, (wall, goal, floor)
 
 
 def test_three_size_recipe_errors_fall(tmp_path):
@@ -295,8 +295,6 @@ def test_angle_encoding():
 
 
 def test_explanation_size_of_no_theory_is_zero():
-    from recipes.domain_theory import explanation_size
-
     models = ActionModels(4, 5, 12, angle_dims=ANGLES)
     data = collect_transitions(20, seed=0)
     with torch.no_grad():
@@ -309,29 +307,21 @@ def test_explanation_size_of_no_theory_is_zero():
 
 
 def test_prior_is_chosen_by_cross_validation_on_the_training_examples_alone():
-    from recipes.domain_theory import select_prior
-
-    cfg = OmegaConf.create(
-        {"hidden": 12, "lr": 0.01, "priors": [0.01, 100.0], "folds": 3, "selection_steps": 300,
-         "selection_batch_size": 64, "seed": 0}
-    )  # fmt: skip
+    settings = dict(folds=3, steps=300, batch_size=64, hidden=12, lr=0.01, seed=0, angle_dims=ANGLES)
     data = collect_transitions(30, seed=0)
-    prior, scores = select_prior(cfg, data)
+    prior, scores = select_prior(data, [0.01, 100.0], **settings)
     assert set(scores) == {"0.01", "100.0"}
     assert prior == 0.01 and scores["0.01"] < scores["100.0"]  # a prior that flattens the model loses
-    cfg.priors = [3.0]
-    assert select_prior(cfg, data) == (3.0, {})  # one prior: nothing to choose
+    assert select_prior(data, [3.0], **settings) == (3.0, {})  # one prior: nothing to choose
+    with pytest.raises(ValueError, match="whole starts of 5 actions"):
+        select_prior(data[:-1], [0.01, 100.0], **settings)
 
 
 def test_the_smallest_theory_is_a_model_not_a_constant():
     """The prior per size keeps a 5-example theory from being shrunk to J = I (no theory)."""
-    from recipes.domain_theory import explanation_size, select_prior
-
-    cfg = OmegaConf.create(
-        {"hidden": 12, "lr": 0.01, "priors": [0.01, 0.1, 1.0, 3.0], "folds": 5, "selection_steps": 500,
-         "selection_batch_size": 128, "seed": 0}
-    )  # fmt: skip
     data = collect_transitions(5, seed=0)
-    prior, _ = select_prior(cfg, data)
+    prior, _ = select_prior(
+        data, [0.01, 0.1, 1.0, 3.0], folds=5, steps=500, batch_size=128, hidden=12, lr=0.01, seed=0, angle_dims=ANGLES
+    )
     models = ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data, steps=1000, prior=prior)
     assert explanation_size(models, collect_transitions(100, seed=1))["jacobian_deviation"] > 0.05

@@ -99,7 +99,8 @@ def test_weighting_as_a_sampling_transform_is_refused_not_sliced(theory):
     rb.extend(flat)
     with pytest.raises(RuntimeError, match="a replay-buffer sample"):  # main: C_t multiplied to the end of the slice
         rb.sample()
-    # the explainer alone needs nothing but each transition: at sample time it gives the same numbers
+    # the explainer alone needs nothing but each transition: at sample time it gives the numbers
+    # of the whole stored data explained at once
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(1000),
         sampler=sampler,
@@ -108,8 +109,9 @@ def test_weighting_as_a_sampling_transform_is_refused_not_sliced(theory):
     )
     rb.extend(flat)
     sample = rb.sample()
-    alone = ModelJacobianExplainer(theory, max_prediction_error=0.5)(sample.exclude(*keys.EXPLANATION))
-    torch.testing.assert_close(sample[keys.MODEL_JACOBIAN], alone[keys.MODEL_JACOBIAN])
+    whole = ModelJacobianExplainer(theory, max_prediction_error=0.5)(flat.clone())[sample["index"].reshape(-1)]
+    for key in (keys.MODEL_JACOBIAN, keys.REWARD_GRADIENT, keys.ACCURACY):
+        torch.testing.assert_close(sample[key], whole[key])
 
 
 def test_a_batch_cut_mid_episode_is_refused():

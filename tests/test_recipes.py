@@ -17,7 +17,7 @@ import pytest
 import torch
 from rerun.chunk import RrdReader
 
-from recipes.recording import rerun_cli
+from recipes.run.recording import rerun_cli
 
 pytestmark = pytest.mark.slow  # every test here runs the recipe in subprocesses
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,12 +82,12 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert set(timing) == {*phases, "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
 
 
-@pytest.mark.parametrize("module", ["recipes.train", "recipes.tuned", "recipes.fig4"])
-def test_the_study_steps_load_no_torch_until_a_job_runs(module):
+def test_the_study_steps_load_no_torch_until_a_job_runs():
     """A sweep's launcher only composes configs, and the study's steps between sweeps (the kept
-    setting, the report) only read files: importing them must not pull in torch, TorchRL or
-    dm_control (about 3-4 s each time); a training job imports them."""
-    code = f"import sys, {module}; print(sorted({{'torch', 'torchrl', 'dm_control'}} & set(sys.modules)))"
+    setting, the reports) only read files: importing them must not pull in torch, TorchRL or
+    dm_control (about 3-4 s each time); a training job imports them. One process for all."""
+    modules = "recipes.train, recipes.studies.tuned, recipes.studies.fig4.report"
+    code = f"import sys, {modules}; print(sorted({{'torch', 'torchrl', 'dm_control'}} & set(sys.modules)))"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "[]"
@@ -95,10 +95,26 @@ def test_the_study_steps_load_no_torch_until_a_job_runs(module):
 
 def test_smoke_run_mlp(tmp_path, theory_dir):
     run_dir = tmp_path / "mlp"
-    train(run_dir, theory_dir, "learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
-          "learner.updates_per_sweep=5")  # fmt: skip
-    assert [int(r["episode"]) for r in metrics(run_dir)] == [0, 2, 4]
-    assert (run_dir / "ebnn.rrd").exists() and (run_dir / "checkpoint.pt").exists()
+    overrides = ["learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",
+                 "learner.updates_per_sweep=5"]  # fmt: skip
+    train(run_dir, theory_dir, *overrides)
+    rows = metrics(run_dir)
+    assert [int(r["episode"]) for r in rows] == [0, 2, 4]
+    # the neural Q was trained (its weights moved from the run's own initialisation, the target
+    # network behind them), and the checkpoint holds every real step of the run for a resume
+    from hydra import compose, initialize_config_dir
+
+    from recipes.run.build import build
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"theory.dir={theory_dir}", *THEORY, *overrides, "progress=false"])
+    initial = build(cfg).learner.state_dict()["loss"]
+    saved = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    trained = saved["learner"]["loss"]
+    online = [k for k in initial if k.startswith("value_network_params") and initial[k].is_floating_point()]
+    assert online and all(torch.isfinite(trained[k]).all() for k in online)
+    assert any(not torch.equal(initial[k], trained[k]) for k in online)
+    assert len(saved["replay"]) == int(rows[-1]["env_steps"]) and saved["episode"] == 4
 
 
 def test_identical_seeds_give_identical_metrics(local_run, tmp_path, theory_dir):
@@ -263,16 +279,16 @@ def test_pretraining_a_few_theories_does_not_replace_the_committed_fig3c(tmp_pat
     (tmp_path / "fig3c.csv").write_text("examples_per_action\n5\n13\n")
     args = [f"theory.dir={theory_dir}", *THEORY[:3], "theory.sizes=[80]", f"results_dir={tmp_path}", "progress=false",
             f"hydra.run.dir={tmp_path / 'hydra'}"]  # fmt: skip
-    out = run_recipe("pretrain_domain_theories.py", *args)
+    out = run_recipe("pretrain_theories.py", *args)
     assert out.returncode != 0 and "overwrite=true" in out.stderr  # main: the table became one row
     assert (tmp_path / "fig3c.csv").read_text() == "examples_per_action\n5\n13\n"
-    out = run_recipe("pretrain_domain_theories.py", *args, "overwrite=true")
+    out = run_recipe("pretrain_theories.py", *args, "overwrite=true")
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "fig3c.csv").read_text().splitlines()[1].startswith("80,")
 
 
 def test_a_killed_sweep_resumes_with_the_same_command(tmp_path, theory_dir):
-    # the study scripts' train(): a Hydra multirun with resume=true (recipes/study_lib.sh)
+    # the study scripts' train(): a Hydra multirun with resume=true (recipes/studies/common.sh)
     def sweep(out, wait=True):
         cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "resume=true", "seed=0,1",
                f"hydra.sweep.dir={out}", f"theory.dir={theory_dir}", "progress=false", *THEORY, "episodes=6",

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import Compose
+from torchrl.envs import Compose, StepCounter, TransformedEnv
 
 from ebnn_rl import keys
 from ebnn_rl.models import ActionModels
@@ -22,9 +24,18 @@ def held_out():
     return collect_transitions(300, seed=0, stream="held_out")
 
 
-def theory_of(n: int, prior: float) -> tuple[ActionModels, object]:
+@functools.cache
+def _fitted(n: int, prior: float) -> tuple[dict, object]:
     data = collect_transitions(n, seed=0)
-    return ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data, steps=800, prior=prior, seed=0), data
+    return ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data, steps=800, prior=prior, seed=0).state_dict(), data
+
+
+def theory_of(n: int, prior: float) -> tuple[ActionModels, object]:
+    """The theory of ``n`` examples per action, fitted once per test module; each test its own copy."""
+    state, data = _fitted(n, prior)
+    theory = ActionModels(4, 5, 12, angle_dims=ANGLES)
+    theory.load_state_dict(state)
+    return theory, data.clone()
 
 
 def test_a_refit_on_the_theorys_own_data_does_not_raise_its_held_out_error(held_out):
@@ -65,7 +76,7 @@ def test_reexplain_leaves_no_stale_explanation(held_out):
     explain = Compose(ModelJacobianExplainer(theory, max_prediction_error=4.0), AccuracyWeighting("lob"))
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
     rb.append_transform(explain, invert=True)
-    env = make_env(seed=0)
+    env = TransformedEnv(make_env(seed=0), StepCounter(max_steps=20))  # every episode ends: goal, contact or step 20
     for traj in range(3):
         episode = env.rollout(20)
         episode["collector", "traj_ids"] = torch.full(episode.shape, traj)

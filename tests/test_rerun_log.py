@@ -10,12 +10,12 @@ import pytest
 import torch
 from rerun.chunk import RrdReader
 from tensordict import TensorDict
-from torchrl.record.loggers import CSVLogger
 
 from ebnn_rl import keys
-from ebnn_rl.rerun_log import ArenaPicture, RerunLogger, get_logger, log_arena, log_explanation
+from ebnn_rl.rerun_log import RerunLogger, log_explanation
 from envs.navigation import Arena
-from recipes.recording import rerun_cli
+from envs.picture import log_arena
+from recipes.run.recording import rerun_cli
 
 ARENA = Arena()
 
@@ -72,14 +72,9 @@ def test_logger_methods_write_a_valid_recording(tmp_path):
     assert flat == pytest.approx(sorted(1.0 / (s + 1) for s in range(5)))
 
 
-def test_get_logger_picks_rerun_or_torchrl(tmp_path):
-    assert isinstance(get_logger("rerun", str(tmp_path), "a"), RerunLogger)
-    assert isinstance(get_logger("csv", str(tmp_path), "b"), CSVLogger)
-
-
 def test_log_explanation_contents(tmp_path):
     logger = RerunLogger("explained", str(tmp_path))
-    log_arena(logger.recording, ArenaPicture(**ARENA.picture()))
+    log_arena(logger.recording, ARENA)
     T = 7
     for index in range(2):
         log_explanation(

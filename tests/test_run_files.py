@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ebnn_rl._utils import atomic_write
-from recipes import run_files as F
+from ebnn_rl.io import atomic_write
+from recipes.run import files as F
 
 
 def test_an_interrupted_write_leaves_the_old_file_and_no_temporary(tmp_path):

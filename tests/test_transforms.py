@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import copy
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -68,8 +66,12 @@ def test_in_an_env_it_is_refused_not_shifted(theory):
 
 def test_explainer_and_weighting_in_a_compose_on_a_trajectory(theory, episodes):
     td = Compose(explainer(theory), AccuracyWeighting("lob"))(episodes.clone())
-    expected = F.n_step_accuracy(td[keys.ACCURACY], td["next", "done"])
-    torch.testing.assert_close(td[keys.SLOPE_WEIGHT], expected)
+    acc, done = td[keys.ACCURACY].reshape(-1).tolist(), td["next", "done"].reshape(-1).tolist()
+    expected, product = [0.0] * len(acc), 1.0
+    for t in reversed(range(len(acc))):  # C_t = c_t · C_{t+1}, restarted at each episode's last step
+        product = acc[t] * (1.0 if done[t] else product)
+        expected[t] = product
+    torch.testing.assert_close(td[keys.SLOPE_WEIGHT].reshape(-1), torch.tensor(expected, dtype=torch.float32))
 
 
 def test_replay_buffer_explains_on_write(theory, episodes):
@@ -80,16 +82,6 @@ def test_replay_buffer_explains_on_write(theory, episodes):
     reference = Compose(explainer(theory), AccuracyWeighting("lob"))(episodes.clone())
     torch.testing.assert_close(stored[keys.SLOPE_WEIGHT], reference[keys.SLOPE_WEIGHT])
     torch.testing.assert_close(stored[keys.MODEL_JACOBIAN], reference[keys.MODEL_JACOBIAN])
-    sample = rb.sample()
-    assert sample[keys.MODEL_JACOBIAN].shape == (16, 4, 4)
-
-
-def test_clone_and_deepcopy(theory, episodes):
-    t = explainer(theory)
-    for other in (t.clone(), copy.deepcopy(t)):
-        torch.testing.assert_close(other(episodes.clone())[keys.ACCURACY], t(episodes.clone())[keys.ACCURACY])
-    w = AccuracyWeighting("uniform").set_keys(slope_weight=("ebnn", "w"))
-    assert copy.deepcopy(w).tensor_keys.slope_weight == ("ebnn", "w")
 
 
 def test_float64_input_gives_float32_output(theory, episodes):

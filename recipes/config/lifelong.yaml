@@ -1,5 +1,5 @@
-# Lifelong EBNN's report (recipes/lifelong.sh runs the studies first):
-#   python recipes/lifelong.py [results_dir=outputs/results] [overwrite=true]
+# Lifelong EBNN's report (recipes/studies/lifelong/study.sh runs the studies first):
+#   python recipes/studies/lifelong/report.py [results_dir=outputs/results] [overwrite=true]
 fig4_dirs: [multirun/fig4]              # frozen theories (LOB*), the inductive learner, the original task
 lifelong_dirs: [multirun/lifelong]      # study A: refined online, seeds 5-9 of 13 and 32 frozen, Dyna refined
 model_based_dirs: [multirun/model_based]   # Dyna with frozen theories

@@ -1,5 +1,5 @@
-# The model-based study's report (recipes/model_based.sh runs the whole study):
-#   python recipes/model_based.py [results_dir=outputs/results] [overwrite=true]
+# The model-based study's report (recipes/studies/model_based/study.sh runs the whole study):
+#   python recipes/studies/model_based/report.py [results_dir=outputs/results] [overwrite=true]
 defaults:
   - task: navigation
   - theory: default

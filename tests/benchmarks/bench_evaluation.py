@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 import torch
-from bench_train import CONFIG, setup
+from bench_train import CONFIG
 from hydra import compose, initialize_config_dir
 
-from envs import navigation
-from recipes import training as T
-from recipes.evaluation import Evaluator
+from envs.evaluation import Evaluator
+from recipes.run.build import build
+from recipes.run.episode import train_episode
 
 
 def stepped_by_dm_control(evaluator: Evaluator, action_values) -> float:
@@ -51,21 +51,21 @@ def main() -> None:
     torch.set_num_threads(1)  # as a sweep's job runs
     with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
         cfg = compose("train", overrides=[*overrides, "progress=false"])
-    task, env, rb, learner, policy, egreedy, step_limit = setup(cfg)
-    starts = navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed)
-    evaluators = {"remembered": Evaluator(task, starts), "afresh": Evaluator(task, starts, memory_bytes=0)}
+    c = build(cfg)
+    starts = c.evaluator.starts
+    evaluators = {"remembered": c.evaluator, "afresh": Evaluator(c.task, starts, memory_bytes=0)}
     score = {name: evaluator.success_rate for name, evaluator in evaluators.items()}
     score["env.step"] = lambda q: stepped_by_dm_control(evaluators["afresh"], q)
     seconds = dict.fromkeys(score, 0.0)
     for episode in range(0, args.episodes + 1):
         if episode:
-            T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
+            train_episode(c, episode, cfg.replay.sweeps)
         if episode % cfg.evaluation.eval_every:
             continue
         scores = {}
         for name, success_rate in score.items():
             start = time.perf_counter()
-            scores[name] = success_rate(learner.action_values)
+            scores[name] = success_rate(c.learner.action_values)
             seconds[name] += time.perf_counter() - start
         if len(set(scores.values())) != 1:
             raise AssertionError(f"episode {episode}: the evaluators disagree: {scores}")

@@ -22,9 +22,8 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from envs import navigation
-from recipes import training as T
-from recipes.evaluation import Evaluator
+from recipes.run.build import build
+from recipes.run.episode import train_episode
 
 CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config"
 METHODS = {
@@ -37,21 +36,13 @@ PHASES = ("collect", "explain", "imagine", "replay", "evaluate")
 
 
 def run(cfg, episodes: int) -> tuple[dict[str, float], float]:
-    task, env, theory = T.make_env_and_theory(cfg)
-    torch.manual_seed(cfg.seed)
-    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
-    learner = T.make_learner(cfg, env.action_spec)
-    greedy, action_values = T.make_greedy(cfg, learner, theory)
-    policy, egreedy = T.make_exploration(cfg, greedy, env.action_spec)
-    dyna = T.make_dyna(cfg, learner, theory)
-    step_limit = navigation.task_config(**task)["step_limit"]
-    evaluator = Evaluator(task, navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed))
+    c = build(cfg)  # the run's own parts, built as the recipe builds them
     seconds, success = collections.Counter(), 0.0
     for episode in range(1, episodes + 1):
-        T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds, dyna)
+        train_episode(c, episode, cfg.replay.sweeps, seconds)
         if episode % cfg.evaluation.eval_every == 0:
             start = time.perf_counter()
-            success = evaluator.success_rate(action_values)
+            success = c.evaluator.success_rate(c.action_values)
             seconds["evaluate"] += time.perf_counter() - start
     return {k: v / episodes for k, v in seconds.items()}, success
 

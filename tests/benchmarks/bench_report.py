@@ -15,7 +15,7 @@ import numpy as np
 from _timing import timed
 from rliable import metrics
 
-from recipes import fig4_report as R
+from recipes.studies import common as R
 
 
 def rliable_iqm(x) -> float:

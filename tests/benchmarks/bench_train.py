@@ -22,33 +22,21 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from envs import navigation
 from envs.torchrl_env import make_env
-from recipes import training as T
-from recipes.evaluation import Evaluator
+from recipes.run.build import build
+from recipes.run.episode import collect_episode, train_episode
 
 CONFIG = Path(__file__).resolve().parents[2] / "recipes" / "config"
 
 
-def setup(cfg):
-    """What the recipe builds before its first episode: ``(task, env, rb, learner, policy, egreedy, step_limit)``."""
-    task, env, theory = T.make_env_and_theory(cfg)
-    torch.manual_seed(cfg.seed)
-    rb = T.make_replay_buffer(cfg, T.make_explain(cfg, theory))
-    learner = T.make_learner(cfg, env.action_spec)
-    policy, egreedy = T.make_exploration(cfg, learner.greedy, env.action_spec)
-    return task, env, rb, learner, policy, egreedy, navigation.task_config(**task)["step_limit"]
-
-
 def run(cfg, episodes: int) -> dict[str, float]:
-    task, env, rb, learner, policy, egreedy, step_limit = setup(cfg)
-    evaluator = Evaluator(task, navigation.test_starts(cfg.evaluation.test_starts, cfg.evaluation.test_seed))
+    c = build(cfg)  # the run's own parts, built as the recipe builds them
     seconds, steps = collections.Counter(), 0
     for episode in range(1, episodes + 1):
-        steps += T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps, seconds)[2]
+        steps += train_episode(c, episode, cfg.replay.sweeps, seconds)[2]
         start = time.perf_counter()
         if episode % cfg.evaluation.eval_every == 0:
-            evaluator.success_rate(learner.action_values)
+            c.evaluator.success_rate(c.action_values)
         seconds["evaluate"] += time.perf_counter() - start
     return {k: v / episodes for k, v in seconds.items()}, steps / episodes
 
@@ -68,13 +56,13 @@ def env_step_seconds(cfg, steps: int = 2000) -> float:
 
 def policy_step_seconds(cfg, steps: int = 300) -> float:
     """The trained-for-40-episodes learner's exploration policy on one observation, as collection calls it."""
-    _, env, rb, learner, policy, egreedy, step_limit = setup(cfg)
+    c = build(cfg)
     for episode in range(1, 41):
-        T.train_episode(env, policy, rb, learner, egreedy, episode, step_limit, cfg.replay.sweeps)
-    td = env.reset()
+        train_episode(c, episode, cfg.replay.sweeps)
+    td = c.env.reset()
     start = time.perf_counter()
     for _ in range(steps):
-        policy(td.clone())
+        c.policy(td.clone())
     return (time.perf_counter() - start) / steps
 
 
@@ -83,16 +71,16 @@ def replay_scaling(cfg, sizes: list[int]) -> dict[int, float]:
     with ``sizes`` stored episodes, collected by the untrained learner's ε-greedy policy, as the
     run does it: the replay after the last episode was added, the two before done already (the
     first fills the memory, the second queries it)."""
-    _, env, rb, learner, policy, _, step_limit = setup(cfg)
+    c = build(cfg)
     out = {}
     for episode in range(1, max(sizes) + 1):
-        rb.extend(T.collect_episode(env, policy, step_limit, episode))
+        c.rb.extend(collect_episode(c.env, c.policy, c.step_limit, episode))
         if episode + 1 in sizes or episode + 2 in sizes:
-            learner.replay(rb, 1)  # the memory (and its kept fits) as the run holds them before the next episode
+            c.learner.replay(c.rb, 1)  # the memory (and its kept fits) as the run holds them before the next episode
         if episode in sizes:
             start = time.perf_counter()
-            learner.replay(rb, 1)
-            out[episode] = (time.perf_counter() - start, len(rb))
+            c.learner.replay(c.rb, 1)
+            out[episode] = (time.perf_counter() - start, len(c.rb))
     return out
 
 

@@ -2,7 +2,7 @@
 # The paper's Fig. 4, local quadratic Q: the weakest and the best theory x {lob, uniform} x 10
 # seeds here; the seven middle theories (LOB*, 5 seeds) in sweep/fig4_middle.yaml; the inductive
 # learner (10 seeds) in sweep/fig4_inductive.yaml; the neural Q in sweep/fig4_mlp*.yaml. One
-# sweep directory for all of them: python recipes/fig4.py aggregates it.
+# sweep directory for all of them: python recipes/studies/fig4/report.py aggregates it.
 #   python recipes/train.py -m +sweep=fig4                        # local processes (joblib)
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray     # a Ray cluster (hydra-ray-launcher)
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=submitit_slurm   # SLURM (hydra-submitit-launcher)

@@ -1,5 +1,5 @@
 # @package _global_
-# Lifelong EBNN, study A (recipes/lifelong.sh): the theory refined online from the control
+# Lifelong EBNN, study A (recipes/studies/lifelong/study.sh): the theory refined online from the control
 # episodes, for the three weakest theories and the best, LOB*, 10 seeds, the Fig. 4 budget and
 # test starts. The frozen theories' runs are the Fig. 4 sweep's (sweep/lifelong_frozen.yaml adds
 # seeds 5-9 for the two theories Fig. 4 ran with 5).

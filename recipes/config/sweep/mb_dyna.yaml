@@ -1,5 +1,5 @@
 # @package _global_
-# The model-based study (recipes/model_based.sh): Dyna with its tuned rollouts and horizon on all
+# The model-based study (recipes/studies/model_based/study.sh): Dyna with its tuned rollouts and horizon on all
 # nine theories, 5 seeds, the Fig. 4 budget and test starts. EBNN (LOB*, uniform) and the
 # inductive learner come from the Fig. 4 sweep; sweep/mb_uniform_middle.yaml adds uniform
 # weights for the seven middle theories, sweep/mb_lookahead.yaml the lookahead planner.

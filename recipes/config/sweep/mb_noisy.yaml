@@ -4,7 +4,7 @@
 # ~10 moves to the goal the position spreads by about the goal's radius, so an open-loop plan
 # misses), theories retrained on the noisy task, the weakest and the best; EBNN (LOB*, uniform)
 # and the inductive learner here, the planners with sweep/mb_noisy_planner.yaml. 5 seeds.
-#   python recipes/pretrain_domain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' results_dir=recipes/results/noisy
+#   python recipes/pretrain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' results_dir=recipes/results/noisy
 #   python recipes/train.py -m +sweep=mb_noisy
 defaults:
   - fig4

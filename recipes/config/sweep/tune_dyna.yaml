@@ -1,5 +1,5 @@
 # @package _global_
-# The model-based study's tuning, Dyna (recipes/model_based.sh): imagined rollouts per real
+# The model-based study's tuning, Dyna (recipes/studies/model_based/study.sh): imagined rollouts per real
 # episode x their horizon, 6 settings (as many as EBNN's own e_max got in sweep/tune_ebnn.yaml),
 # on the learner Dyna trains (the inductive local quadratic Q, weighting=none, with its tuned
 # shared settings), scored like EBNN's step: the mean over a weak (13), a middle (202) and the

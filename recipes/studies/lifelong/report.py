@@ -1,8 +1,8 @@
 """Lifelong EBNN's report: weak theories refined online (study A) and one theory carried to new
 tasks (study B); ``lifelong.md``, ``lifelong.png`` and ``transfer.png``.
 
-    bash recipes/lifelong.sh                 # the studies, then this report
-    python recipes/lifelong.py results_dir=outputs/results
+    bash recipes/studies/lifelong/study.sh                 # the studies, then this report
+    python recipes/studies/lifelong/report.py results_dir=outputs/results
 """
 
 from __future__ import annotations
@@ -12,24 +12,24 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from ebnn_rl._utils import atomic_write
-from recipes import fig4_report as R
-from recipes import lifelong_report as L
-from recipes import model_based_report as M
+from ebnn_rl.io import atomic_write
+from recipes.outputs import refuse_overwrite
+from recipes.studies import common as R
+from recipes.studies.lifelong import tables as L
+from recipes.studies.model_based import tables as M
 
 METHODS = {("none", "none"): "inductive", ("lob", "none"): "EBNN, frozen theory", ("lob", "online"): "EBNN, refined"}
 
 
-@hydra.main(config_path="config", config_name="lifelong", version_base="1.3")
+@hydra.main(config_path="../../config", config_name="lifelong", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
-    if (out / "lifelong.md").exists() and not cfg.overwrite:
-        raise FileExistsError(f"{out} holds lifelong results already: pass overwrite=true, or a results_dir")
+    refuse_overwrite(out / "lifelong.md", cfg.overwrite, "lifelong results")
     dirs = [*cfg.fig4_dirs, *cfg.lifelong_dirs, *cfg.model_based_dirs, *cfg.transfer_dirs]
     runs = [r for r in R.load_finished(dirs) if r.learner == "local_quadratic"]
     runs = [r for r in runs if not (r.settings.get("task") or {}).get("actuation_noise")]  # the noisy study aside
     names = L.task_names()
-    conds = L.conditions(M.group(runs, key=L.key_of(names)), cfg.window, cfg.reps)
+    conds = L.conditions(R.group(runs, key=L.key_of(names), sort=True), cfg.window, cfg.reps)
     out.mkdir(parents=True, exist_ok=True)
     frozen = R.read_theory_errors(Path(cfg.fig3c), by_component=True)
     lines = ["# Lifelong EBNN: theories refined online, and carried to new tasks", ""]

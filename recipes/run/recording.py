@@ -10,8 +10,9 @@ from pathlib import Path
 
 from tensordict import TensorDictBase
 
-from ebnn_rl.rerun_log import ArenaPicture, RerunLogger, log_arena, log_explanation
+from ebnn_rl.rerun_log import RerunLogger, log_explanation
 from envs import navigation
+from envs.picture import log_arena
 
 
 def open_recording(run_dir: Path, arena: navigation.Arena) -> RerunLogger:
@@ -23,7 +24,7 @@ def open_recording(run_dir: Path, arena: navigation.Arena) -> RerunLogger:
         k += 1
         name = f"ebnn.{k}"
     logger = RerunLogger(name, str(run_dir), arena_size=arena.size)
-    log_arena(logger.recording, ArenaPicture(**arena.picture()))
+    log_arena(logger.recording, arena)
     return logger
 
 

@@ -9,15 +9,15 @@
 #      starts; the neural Q with each planner on the weakest and the best theory;
 #   3. noise: theories retrained on the task with actuation noise 0.2, then EBNN (LOB*, uniform),
 #      the inductive learner, Dyna and lookahead on the weakest and the best of them;
-#   4. the report: python recipes/model_based.py (recipes/results/model_based.{md,png}).
-# The Fig. 4 study (recipes/study.sh) must have run first: its sweep is read, not rerun.
-#   bash recipes/model_based.sh results_dir=recipes/results overwrite=true
-#   STUDY_STEPS="sweep report" bash recipes/model_based.sh ...   # some steps only
+#   4. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
+# The Fig. 4 study (recipes/studies/fig4/study.sh) must have run first: its sweep is read, not rerun.
+#   bash recipes/studies/model_based/study.sh results_dir=recipes/results overwrite=true
+#   STUDY_STEPS="sweep report" bash recipes/studies/model_based/study.sh ...   # some steps only
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../.."
 study_name=model-based default_steps="tune sweep noisy report"
-# shellcheck source=recipes/study_lib.sh
-source recipes/study_lib.sh
+# shellcheck source=recipes/studies/common.sh
+source recipes/studies/common.sh
 
 if step tune; then
   clock "tuning Dyna and lookahead"
@@ -40,7 +40,7 @@ fi
 # shellcheck disable=SC2086
 if step noisy; then
   clock "noise: theories, then the runs"
-  python recipes/pretrain_domain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' \
+  python recipes/pretrain_theories.py +task.actuation_noise=0.2 'theory.sizes=[5,8192]' \
     results_dir=recipes/results/noisy overwrite="$overwrite" progress=false
   train +sweep=mb_noisy hydra.sweep.dir="$out/model_based_noisy"
   train +sweep=mb_noisy_planner planner=dyna $dyna hydra.sweep.dir="$out/model_based_noisy"
@@ -48,7 +48,7 @@ if step noisy; then
 fi
 if step report; then
   clock "report"
-  python recipes/model_based.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
+  python recipes/studies/model_based/report.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
     noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead]" "$@"
 fi
 clock "done"

@@ -1,28 +1,82 @@
-"""The training recipe's factories and its per-episode step: env and theory, explanation, replay
-buffer, learner, exploration, collecting and training on one episode. ``recipes/train_run.py``
-composes them (``recipes/train.py`` is its Hydra entry point); only they read the config.
-Learners, evaluation, recordings, run files and the config check live beside this module, one
-concern each."""
+"""A training run's parts, built once from its config: :func:`build` returns them all (env and
+theory, explanation, replay buffer, learner, greedy and exploring policies, Dyna, refinement,
+evaluator); the run (``recipes/run/loop.py``), the episode step (``episode.py``) and the
+benchmarks take them from there. The factories below are the only code that reads the config."""
 
 from __future__ import annotations
 
-import time
+import dataclasses
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-from torchrl.envs import Compose, ExplorationType, set_exploration_type
+from torchrl.envs import Compose
 from torchrl.modules import EGreedyModule
 
 from ebnn_rl.planning import DynaImagination, LookaheadPolicy
 from ebnn_rl.refinement import TheoryRefinement
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
-from envs.torchrl_env import make_env
+from envs import navigation
+from envs.evaluation import Evaluator
+from envs.navigation import NUM_ACTIONS
+from envs.torchrl_env import NavigationEnv, make_env
 from envs.transitions import collect_transitions
-from recipes.domain_theory import NUM_ACTIONS, load_theory
-from recipes.learners import LocalQuadraticLearner, MLPLearner
+from recipes.run.learners import LocalQuadraticLearner, MLPLearner
+from recipes.theories import load_theory
+
+
+@dataclasses.dataclass
+class Components:
+    """Everything a run holds, built once by :func:`build`."""
+
+    task: dict  # the run's task (``cfg.task`` as a dict)
+    env: NavigationEnv
+    theory: object  # the domain theory (``ActionModels``)
+    explain: Compose  # the replay buffer's write transform: explainer, then the slope weights
+    rb: TensorDictReplayBuffer
+    learner: LocalQuadraticLearner | MLPLearner
+    greedy: object  # the greedy policy (the learner's, or lookahead's)
+    action_values: object  # observation -> Q of each action, as the greedy policy ranks them
+    policy: TensorDictSequential  # the greedy policy under ε-greedy exploration
+    egreedy: EGreedyModule
+    step_limit: int
+    evaluator: Evaluator  # the test (or validation) starts' success rate
+    dyna: DynaImagination | None = None  # planner=dyna
+    refinement: TheoryRefinement | None = None  # refinement=online
+    held_out: object = None  # with refinement: the task's held-out transitions, to score the refined theory
+
+
+def build(cfg: DictConfig) -> Components:
+    """A run's components from its (composed, checked) config, in the order the run has always
+    drawn its random numbers: the theory (trained first if missing), then ``torch.manual_seed``,
+    then everything that draws from torch's RNG."""
+    task, env, theory = make_env_and_theory(cfg)
+    torch.manual_seed(cfg.seed)  # after the theory, which may or may not have been trained just now
+    explain = make_explain(cfg, theory)
+    rb = make_replay_buffer(cfg, explain)
+    refinement = make_refinement(cfg, theory, theory_task(cfg))
+    held_out = None
+    if refinement is not None:
+        held_out = collect_transitions(cfg.theory.held_out_per_action, cfg.theory.seed, stream="held_out", **task)
+    learner = make_learner(cfg, env.action_spec)
+    greedy, action_values = make_greedy(cfg, learner, theory)
+    policy, egreedy = make_exploration(cfg, greedy, env.action_spec)
+    dyna = make_dyna(cfg, learner, theory)
+    return Components(
+        task=task, env=env, theory=theory, explain=explain, rb=rb, learner=learner, greedy=greedy,
+        action_values=action_values, policy=policy, egreedy=egreedy,
+        step_limit=navigation.task_config(**task)["step_limit"], evaluator=make_evaluator(cfg, task), dyna=dyna,
+        refinement=refinement, held_out=held_out,
+    )  # fmt: skip
+
+
+def make_evaluator(cfg: DictConfig, task: dict) -> Evaluator:
+    """The greedy policy's success rate on ``evaluation.test_starts`` starts of the chosen split."""
+    arena = {k: v for k, v in task.items() if k in navigation.Arena.__dataclass_fields__}
+    e = cfg.evaluation
+    return Evaluator(task, navigation.start_poses(e.test_starts, e.test_seed, split=e.split, **arena))
+
 
 # -------------------------------------------------------------------------------- factories
 
@@ -104,71 +158,6 @@ def make_exploration(cfg: DictConfig, greedy, action_spec) -> tuple[TensorDictSe
         action_spec, eps_init=c.eps_init, eps_end=c.eps_end, annealing_num_steps=c.annealing_episodes
     )
     return TensorDictSequential(greedy, egreedy), egreedy
-
-
-def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBase:
-    """One whole episode, exactly its own steps: TorchRL's ``env.rollout`` from a reset under
-    ε-greedy exploration, stopped at the first ``done`` (goal, contact or the step limit).
-
-    Nothing is stepped past the episode's end, so an episode depends only on the RNG states and
-    the learner at its start: that is what makes a resumed run exact. The steps carry
-    ``traj_id`` as their trajectory id, where a collector would write it (``SliceSampler``
-    reads it).
-    """
-    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():  # acting needs no graph
-        batch = env.rollout(step_limit, policy, break_when_any_done=True)
-    batch["collector", "traj_ids"] = torch.full(batch.shape, traj_id, dtype=torch.long)
-    return batch
-
-
-def train_episode(
-    env, policy, rb, learner, egreedy, episode: int, step_limit: int, sweeps: int, seconds=None, dyna=None,
-    targets=True, refinement=None, explain=None,
-):  # fmt: skip
-    """One episode of training: collect it, store it (explained as it is written), with
-    ``refinement`` refit the theory on every real transition so far and re-explain the stored
-    ones with ``explain`` (the buffer's write transform), with ``dyna`` imagine episodes from the
-    stored real states and store them too, replay, and anneal ε.
-    Returns ``(data, first, steps)``: all stored transitions after the replay (with their latest
-    targets, unless ``targets=False`` and the learner would pay for them), the index of this
-    episode's first one, and its length. ``seconds``, a ``Counter``, accumulates the time of
-    each phase (collect, explain, refine, imagine, replay) when given. Real episode ``e`` is
-    trajectory ``e (1 + R)`` and its ``R`` imagined ones follow it."""
-    if refinement is not None and explain is None:
-        raise ValueError("train_episode: refinement needs explain, the buffer's write transform, to re-explain with")
-    clock = time.perf_counter()
-
-    def lap(name):
-        nonlocal clock
-        if seconds is not None:
-            now = time.perf_counter()
-            seconds[name] += now - clock
-            clock = now
-
-    batch = collect_episode(env, policy, step_limit, episode * (1 + (dyna.rollouts if dyna else 0)))
-    lap("collect")
-    first = len(rb)
-    rb.extend(batch if dyna is None else DynaImagination.mark_real(batch))  # explained (E1-E3) as it is written
-    lap("explain")
-    if refinement is not None:
-        refinement.refine(real_transitions(rb))
-        TheoryRefinement.reexplain(rb, explain)  # no stale explanations: all under the refined theory
-        lap("refine")
-    if dyna is not None:
-        dyna.extend(rb, epsilon=float(egreedy.eps))
-        lap("imagine")
-    data = learner.replay(rb, sweeps, targets=targets)
-    egreedy.step()
-    lap("replay")
-    return data, first, batch.numel()
-
-
-def real_transitions(rb) -> TensorDictBase:
-    """The stored real transitions (Dyna's imagined ones left out)."""
-    data = rb[: len(rb)]
-    if DynaImagination.IMAGINED in data.keys(True):
-        data = data[~data[DynaImagination.IMAGINED].reshape(-1)]
-    return data
 
 
 def theory_task(cfg: DictConfig) -> dict:

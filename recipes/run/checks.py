@@ -12,10 +12,11 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from ebnn_rl.transforms import AccuracyWeighting
+from ebnn_rl.transforms import WEIGHTINGS
 from envs import navigation
-from recipes.domain_theory import OBS_DIM, theory_path
-from recipes.learners import LEARNERS
+from envs.navigation import OBS_DIM
+from recipes.run.learners import LEARNERS
+from recipes.theories import theory_path
 
 SPLITS = ("test", "validation")
 
@@ -77,7 +78,7 @@ def check_config(cfg: DictConfig) -> None:
     c.integer("seed", 0)
     episodes = c.integer("episodes", 1)
     c.integer("theory_size", 1)
-    c.choice("weighting", AccuracyWeighting.MODES)
+    c.choice("weighting", WEIGHTINGS)
     c.number("gamma", 0, 1)
     c.number("lmbda", 0, 1)
     c.integer("checkpoint_every", 1)

@@ -1,20 +1,18 @@
 """The model-based study's aggregation: runs by method (EBNN with LOB* or uniform weights, Dyna,
 lookahead, the inductive learner), theory and noise; per-run scores with rliable intervals;
 pairwise decisions per theory; the pure-planning limit; cost per episode; the figure.
-``recipes/model_based.py`` composes them; the per-run scores are Fig. 4's (``fig4_report``)."""
+``recipes/studies/model_based/report.py`` composes them; per-run scores are ``recipes.studies.common``'s."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from ebnn_rl._utils import atomic_write
-from recipes import fig4_report as R
+from recipes.outputs import pyplot, save_figure
+from recipes.studies import common as R
 
 METHODS = ("lob", "uniform", "dyna", "lookahead", "none")
 LABELS = {
@@ -42,41 +40,6 @@ def condition(run: R.Run) -> tuple:
     """``(learner, method, theory or None, noise)``: the inductive learner ignores its theory."""
     m = method(run)
     return (run.learner, m, None if m == "none" else run.theory_size, noise(run))
-
-
-def group(runs: list[R.Run], key=condition) -> dict[tuple, list[R.Run]]:
-    """Runs by ``key(run)`` (default: :func:`condition`), one run per seed (a seed run twice, e.g.
-    an inductive learner swept over theories, is kept once: its largest theory's), refusing
-    conditions whose runs differ in any saved setting or evaluation grid (as
-    ``fig4_report.group`` does)."""
-    by_seed: dict[tuple, R.Run] = {}
-    for run in runs:
-        key_ = (*key(run), run.seed)
-        if key_ not in by_seed or run.theory_size > by_seed[key_].theory_size:
-            by_seed[key_] = run
-    groups: dict[tuple, list[R.Run]] = {}
-    for key_, run in sorted(by_seed.items(), key=lambda kv: str(kv[0])):
-        groups.setdefault(key_[:-1], []).append(run)
-    for cond, members in groups.items():
-        differing = R.settings_that_differ(members)
-        # runs saved before a setting existed lack its key and ran as its neutral default does:
-        # a group that is "none" (planner, refinement), or a null (theory.task)
-        for group_name in ("planner", "refinement"):
-            if flatten_get(members, f"{group_name}.name") <= {"none", None}:
-                differing = [d for d in differing if not d.startswith(f"{group_name}.")]
-        differing = [d for d in differing if flatten_get(members, d.split(":")[0]) != {None}]
-        if differing:
-            raise ValueError(f"runs of {cond} differ in {'; '.join(differing)}: not one condition")
-        if any(not np.array_equal(m.episodes, members[0].episodes) for m in members):
-            raise ValueError(f"runs of {cond} were evaluated at different episodes")
-    return groups
-
-
-def flatten_get(members: list[R.Run], key: str) -> set:
-    """The values ``key`` takes over ``members``' saved settings (``None`` where absent)."""
-    from ebnn_rl._utils import flatten
-
-    return {flatten(m.settings).get(key) for m in members}
 
 
 def planner_settings(members: list[R.Run]) -> str:
@@ -120,23 +83,15 @@ def decide(e: R.Estimate) -> str:
 
 
 def cost_per_episode(sweep_dirs, by_refinement: bool = False) -> dict[tuple, dict[str, float]]:
-    """Milliseconds per training episode, by ``(learner, method, noise)`` (and the refinement,
-    last, with ``by_refinement``): every run's ``timing.json`` phases and whole time, over the
-    runs' episodes, averaged over runs (only runs made by the code being reported should be in
-    ``sweep_dirs``)."""
-    sums: dict[tuple, dict[str, float]] = {}
-    for sweep in sweep_dirs:
-        for path in sorted(Path(sweep).rglob("timing.json")):
-            cfg = yaml.safe_load((path.parent / ".hydra" / "config.yaml").read_text())
-            run = R.Run(cfg["learner"]["name"], cfg["weighting"], int(cfg["theory_size"]), int(cfg["seed"]),
-                        np.zeros(1), np.zeros(1), cfg)  # fmt: skip
-            key = (run.learner, method(run), noise(run))
-            key += (cfg.get("refinement", {}).get("name", "none"),) if by_refinement else ()
-            acc = sums.setdefault(key, {"runs": 0})
-            acc["runs"] += 1
-            for phase, seconds in json.loads(path.read_text()).items():
-                acc[phase] = acc.get(phase, 0.0) + 1e3 * seconds / int(cfg["episodes"])
-    return {k: {p: (v if p == "runs" else v / acc["runs"]) for p, v in acc.items()} for k, acc in sums.items()}
+    """Milliseconds per training episode (:func:`common.time_profile`), by ``(learner, method,
+    noise)`` (and the refinement, last, with ``by_refinement``), averaged over runs (only runs
+    made by the code being reported should be in ``sweep_dirs``)."""
+
+    def key(run: R.Run) -> tuple:
+        refined = (run.settings.get("refinement", {}).get("name", "none"),) if by_refinement else ()
+        return (run.learner, method(run), noise(run), *refined)
+
+    return R.time_profile(sweep_dirs, key, per_episode=True)
 
 
 def same_runs(a: list[R.Run], b: list[R.Run]) -> tuple[int, int]:
@@ -151,8 +106,9 @@ def pure_planning(theory_cfg, sizes, task: dict, starts: np.ndarray, depths, *, 
     """Success rate on ``starts`` of the lookahead policy with a zero Q at each depth, per theory:
     what the theory alone can do from episode 0 (``{size: {depth: success}}``)."""
     from ebnn_rl.planning import LookaheadPolicy
-    from recipes.domain_theory import NUM_ACTIONS, load_theory
-    from recipes.evaluation import Evaluator
+    from envs.evaluation import Evaluator
+    from envs.navigation import NUM_ACTIONS
+    from recipes.theories import load_theory
 
     def zero(obs):
         return torch.zeros(*obs.shape[:-1], NUM_ACTIONS)
@@ -175,10 +131,7 @@ def pure_planning(theory_cfg, sizes, task: dict, starts: np.ndarray, depths, *, 
 def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) -> None:
     """Area (IQM, 95% interval) against the theory's held-out error, a line per method, the
     inductive learner as a band; one panel per (learner, noise)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     panels = sorted({(r.learner, r.noise) for r in table}, key=lambda p: (p[0] != "local_quadratic", p[1]))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.0), squeeze=False)
@@ -211,6 +164,4 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -1,8 +1,8 @@
 """Train the nine domain theories (5 to 8192 examples per action) and plot Fig. 3c.
 
-python recipes/pretrain_domain_theories.py results_dir=outputs/fig3c     # all nine, reused if present
-python recipes/pretrain_domain_theories.py overwrite=true                # replace recipes/results/fig3c.*
-python recipes/pretrain_domain_theories.py retrain=true results_dir=...  # retrain the theories too
+python recipes/pretrain_theories.py results_dir=outputs/fig3c     # all nine, reused if present
+python recipes/pretrain_theories.py overwrite=true                # replace recipes/results/fig3c.*
+python recipes/pretrain_theories.py retrain=true results_dir=...  # retrain the theories too
 
 A results_dir that holds a Fig. 3c already is refused without overwrite=true (a run with a few
 sizes would replace the nine-row table with its own).
@@ -16,16 +16,14 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from recipes.domain_theory import train_theories, write_fig3c
+from recipes.outputs import refuse_overwrite
+from recipes.theories import train_theories, write_fig3c
 
 
-@hydra.main(config_path="config", config_name="pretrain_domain_theories", version_base="1.3")
+@hydra.main(config_path="config", config_name="pretrain_theories", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     start = time.perf_counter()
-    if (Path(cfg.results_dir) / "fig3c.csv").exists() and not cfg.overwrite:
-        raise FileExistsError(
-            f"{cfg.results_dir} holds a Fig. 3c already: pass overwrite=true to replace it, or another results_dir"
-        )
+    refuse_overwrite(Path(cfg.results_dir) / "fig3c.csv", cfg.overwrite, "a Fig. 3c")
     task = OmegaConf.to_container(cfg.task)
     rows = train_theories(cfg.theory, task, cfg.theory.sizes, overwrite=cfg.retrain, progress=cfg.progress)
     csv_path, png_path = write_fig3c(rows, cfg.results_dir)

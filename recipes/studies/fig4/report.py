@@ -2,7 +2,7 @@
 checks the paper's four claims with numbers.
 
     python recipes/train.py -m +sweep=fig4 && python recipes/train.py -m +sweep=fig4_inductive
-    python recipes/fig4.py sweep_dirs=[multirun/fig4]
+    python recipes/studies/fig4/report.py sweep_dirs=[multirun/fig4]
 """
 
 from __future__ import annotations
@@ -14,16 +14,16 @@ import hydra
 import numpy as np
 from omegaconf import DictConfig
 
-from ebnn_rl._utils import atomic_write, flatten, matches
-from recipes import fig4_report as R
+from ebnn_rl.io import atomic_write, flatten, matches
+from recipes.outputs import refuse_overwrite
+from recipes.studies import common as R
 
 
-@hydra.main(config_path="config", config_name="fig4", version_base="1.3")
+@hydra.main(config_path="../../config", config_name="fig4", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
     if cfg.get("curves_csv"):  # the headline alone, from per-run curves (the committed fig4_curves.csv)
-        if (out / "headline.md").exists() and not cfg.overwrite:
-            raise FileExistsError(f"{out} holds a headline.md already: pass overwrite=true to replace it")
+        refuse_overwrite(out / "headline.md", cfg.overwrite, "a headline")
         paths = [cfg.curves_csv] if isinstance(cfg.curves_csv, str) else list(cfg.curves_csv)
         runs = R.load_curves(paths)
         out.mkdir(parents=True, exist_ok=True)
@@ -31,8 +31,7 @@ def main(cfg: DictConfig) -> None:
             f.write(headline(R.group(runs), cfg.window, cfg.reps, " + ".join(paths)))
         print((out / "headline.md").read_text())
         return
-    if (out / "summary.md").exists() and not cfg.overwrite:
-        raise FileExistsError(f"{out} holds results already: pass overwrite=true to replace them, or a results_dir")
+    refuse_overwrite(out / "summary.md", cfg.overwrite, "Fig. 4 results")
     runs = R.load_runs(cfg.sweep_dirs)
     groups = R.group(runs)
     curves = {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in groups.items()}
@@ -51,7 +50,7 @@ def main(cfg: DictConfig) -> None:
         claims = R.check_claims(scored, R.read_theory_errors(Path(cfg.fig3c)), learner=learner, reps=cfg.reps)
         gains = {c: R.late_gain(curve) for c, curve in curves.items() if c[0] == learner}
         sections.append(_section(learner, claims, gains))
-    tuning = tuning_table(R.load_runs(cfg.tuning_dirs)) if cfg.tuning_dirs else []
+    tuning = R.tuning_table(R.load_runs(cfg.tuning_dirs)) if cfg.tuning_dirs else []
     profile = profile_table(R.time_profile(cfg.sweep_dirs))
     with atomic_write(out / "summary.md") as f:
         f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups), profile))
@@ -129,38 +128,12 @@ def _section(learner: str, claims: R.Claims, gains: dict) -> str:
     return "\n".join(lines)
 
 
-def tuning_table(runs: list[R.Run]) -> list[str]:
-    """Every setting tried, per learner and weighting: the settings in which the tuning runs
-    differ (seeds and theories aside), the mean validation success over each run's curve, the
-    runs behind it, and the setting kept (:func:`fig4_report.kept_setting`)."""
-    lines = []
-    for (learner, weighting), members in sorted(R.by_kind(runs).items()):
-        tuned, scores, best = R.setting_scores(members)
-        theories = sorted({m.theory_size for m in members})  # one, unused, for the inductive learner alone
-        theories = theories if weighting != "none" or len(theories) > 1 else ["-"]
-        seeds = sorted({m.seed for m in members})
-        lines += [
-            "",
-            f"### {learner}, weighting={weighting}: {', '.join(tuned) or 'one setting'} "
-            f"(theories {', '.join(map(str, theories))}; seeds {', '.join(map(str, seeds))})",
-            "",
-            "| " + " | ".join(tuned) + " | runs | mean validation success | kept |",
-            "|" + "---|" * (len(tuned) + 3),
-        ]
-        for key in sorted(
-            scores, key=lambda k: [(0, v, "") if isinstance(v, int | float) else (1, 0, str(v)) for v in k]
-        ):
-            cells = [*map(str, key), str(len(scores[key])), f"{np.mean(scores[key]):.3f}", "yes" if key == best else ""]
-            lines.append("| " + " | ".join(cells) + " |")
-    return lines
-
-
 _REPORTED = ("learner.", "exploration.", "replay.", "episodes", "gamma", "lmbda", "explain.max_prediction_error")
 
 
 def used_settings(groups: dict) -> list[str]:
     """One line per learner and weighting: the settings its runs were made with, read from each
-    run's saved config (the same within a condition: ``fig4_report.group`` refuses otherwise)."""
+    run's saved config (the same within a condition: ``common.group`` refuses otherwise)."""
     seen: dict[tuple, set] = {}
     for (learner, weighting, _), members in groups.items():
         flat = flatten(members[0].settings)

@@ -1,8 +1,8 @@
 """The model-based study's report: EBNN against Dyna and lookahead on the same nine theories,
 deterministic and under actuation noise; ``model_based.md`` and ``model_based.png``.
 
-    bash recipes/model_based.sh                # the whole study, then this report
-    python recipes/model_based.py results_dir=outputs/results
+    bash recipes/studies/model_based/study.sh                # the whole study, then this report
+    python recipes/studies/model_based/report.py results_dir=outputs/results
 """
 
 from __future__ import annotations
@@ -12,21 +12,20 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from ebnn_rl._utils import atomic_write
+from ebnn_rl.io import atomic_write
 from envs import navigation
-from recipes import fig4_report as R
-from recipes import model_based_report as M
-from recipes.fig4 import tuning_table
+from recipes.outputs import refuse_overwrite
+from recipes.studies import common as R
+from recipes.studies.model_based import tables as M
 
 
-@hydra.main(config_path="config", config_name="model_based", version_base="1.3")
+@hydra.main(config_path="../../config", config_name="model_based", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
-    if (out / "model_based.md").exists() and not cfg.overwrite:
-        raise FileExistsError(f"{out} holds model-based results already: pass overwrite=true, or a results_dir")
+    refuse_overwrite(out / "model_based.md", cfg.overwrite, "model-based results")
     fig4 = R.load_runs(cfg.fig4_dirs)
     today = R.load_finished([*cfg.sweep_dirs, *cfg.noisy_dirs])
-    groups = M.group(fig4 + today)
+    groups = R.group(fig4 + today, key=M.condition, sort=True)
     table = M.rows(groups, cfg.window, cfg.reps)
     errors = {0.0: R.read_theory_errors(Path(cfg.fig3c)), float(cfg.noise): R.read_theory_errors(Path(cfg.noisy_fig3c))}
     out.mkdir(parents=True, exist_ok=True)
@@ -82,7 +81,7 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
             lines.append(line)
     for sweep in cfg.tuning_dirs:
         if Path(sweep).exists():
-            lines += ["", f"## Tuning: {sweep}", *tuning_table(R.load_runs([sweep]))]
+            lines += ["", f"## Tuning: {sweep}", *R.tuning_table(R.load_runs([sweep]))]
     return lines
 
 

@@ -1,6 +1,6 @@
 """Aggregation of training-run directories into the paper's Fig. 4: curves, statistics, claims.
 
-Pure functions over run records; ``recipes/fig4.py`` reads the config and writes the files.
+Pure functions over run records; ``recipes/studies/fig4/report.py`` reads the config and writes the files.
 Statistics across seeds follow Agarwal et al. (2021): per-run scores (area under the curve,
 episodes to 50% and 80%, censored at the budget), ``rliable``'s interquartile mean over seeds and
 stratified-bootstrap 95% intervals, also for the statistics that compare conditions (the headline
@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ebnn_rl._utils import atomic_write, flatten, matches
+from ebnn_rl.io import atomic_write, flatten, matches
+from recipes.outputs import pyplot, save_figure
 
 
 @dataclass
@@ -88,18 +89,26 @@ def load_finished(sweep_dirs) -> list[Run]:
     return runs
 
 
-def time_profile(sweep_dirs) -> dict[str, dict[str, float]]:
-    """Seconds per phase (collect, explain, replay, evaluate, and each run's whole time), summed
-    over every run's ``timing.json`` under ``sweep_dirs``, per learner; ``runs`` counts them."""
-    totals: dict[str, dict[str, float]] = {}
+def time_profile(sweep_dirs, key=None, *, per_episode: bool = False) -> dict:
+    """Every run's ``timing.json`` under ``sweep_dirs`` (seconds per phase: collect, explain,
+    replay, evaluate, ..., and ``run``, the whole run), by ``key(run)`` (default: the learner);
+    ``runs`` counts them. Summed seconds, or with ``per_episode`` milliseconds per training
+    episode averaged over the runs."""
+    key = key or (lambda run: run.learner)
+    out: dict = {}
     for sweep in sweep_dirs:
         for path in sorted(Path(sweep).rglob("timing.json")):
-            learner = yaml.safe_load((path.parent / ".hydra" / "config.yaml").read_text())["learner"]["name"]
-            phases = totals.setdefault(learner, {"runs": 0})
-            phases["runs"] += 1
+            cfg = yaml.safe_load((path.parent / ".hydra" / "config.yaml").read_text())
+            run = Run(cfg["learner"]["name"], cfg["weighting"], int(cfg["theory_size"]), int(cfg["seed"]),
+                      np.zeros(1), np.zeros(1), cfg, path.parent)  # fmt: skip
+            acc = out.setdefault(key(run), {"runs": 0})
+            acc["runs"] += 1
+            scale = 1e3 / int(cfg["episodes"]) if per_episode else 1.0
             for phase, seconds in json.loads(path.read_text()).items():
-                phases[phase] = phases.get(phase, 0.0) + seconds
-    return totals
+                acc[phase] = acc.get(phase, 0.0) + scale * seconds
+    if per_episode:
+        return {k: {p: (v if p == "runs" else v / acc["runs"]) for p, v in acc.items()} for k, acc in out.items()}
+    return out
 
 
 def window_average(curve: np.ndarray, window: int) -> np.ndarray:
@@ -115,32 +124,36 @@ def window_average(curve: np.ndarray, window: int) -> np.ndarray:
     return np.array([values[max(0, i - half) : i + half + 1].mean() for i in range(len(values))])
 
 
-def group(runs: list[Run]) -> dict[tuple, list[Run]]:
-    """Runs by condition. The inductive learner ignores its theory, so a sweep that ran it with
-    several theories ran the same seeds more than once: one run per seed is kept (the largest
-    theory's), lest duplicates pass for more seeds."""
-    groups = defaultdict(list)
-    inductive = {}
+def group(runs: list[Run], key=None, *, sort: bool = False) -> dict[tuple, list[Run]]:
+    """Runs by condition, ``key(run)`` (default :attr:`Run.condition`), one run per seed: a seed
+    run twice in one condition is kept once, its largest theory's (the inductive learner ignores
+    its theory, so a sweep that ran it with several theories ran the same seeds more than once,
+    and duplicates must not pass for more seeds). Conditions and members come in the order they
+    are first met, or, with ``sort``, ordered by ``str(condition + (seed,))``. Conditions whose
+    runs differ in a saved setting (:func:`settings_that_differ`) or in their evaluation grid are
+    refused."""
+    key = key or (lambda run: run.condition)
+    if sort:
+        runs = sorted(runs, key=lambda run: str((*key(run), run.seed)))
+    by_seed: dict[tuple, Run] = {}
     for run in runs:
-        if run.weighting == "none":
-            key = (run.learner, run.seed)
-            if key not in inductive or run.theory_size > inductive[key].theory_size:
-                inductive[key] = run
-        else:
-            groups[run.condition].append(run)
-    for run in inductive.values():
-        groups[run.condition].append(run)
+        k = (*key(run), run.seed)
+        if k not in by_seed or run.theory_size > by_seed[k].theory_size:
+            by_seed[k] = run
+    groups: dict[tuple, list[Run]] = {}
+    for k, run in by_seed.items():
+        groups.setdefault(k[:-1], []).append(run)
     for condition, members in groups.items():
         differing = settings_that_differ(members)
         if differing:
             raise ValueError(
                 f"runs of {condition} were made with different settings ({'; '.join(differing)}): they are not one "
-                "condition; aggregate them apart (one fig4.py call per setting)"
+                "condition; aggregate them apart (one report per setting)"
             )
         grid = members[0].episodes
         if any(not np.array_equal(m.episodes, grid) for m in members):
             raise ValueError(f"runs of {condition} were evaluated at different episodes")
-    return dict(groups)
+    return groups
 
 
 # Settings that do not change what a run computes, and the inductive learner's unused theory.
@@ -156,6 +169,12 @@ def settings_that_differ(members: list[Run]) -> list[str]:
     flat = [flatten(m.settings) for m in members]
     ignored = _NOT_A_CONDITION + (_UNUSED_BY_INDUCTIVE if members[0].weighting == "none" else ())
     keys = sorted({k for f in flat for k in f if not matches(k, ignored)})
+    # runs saved before a setting existed lack its key and ran as its neutral default does: a
+    # group that is "none" (planner, refinement), or a null (theory.task)
+    for name in ("planner", "refinement"):
+        if {f.get(f"{name}.name") for f in flat} <= {"none", None}:
+            keys = [k for k in keys if not k.startswith(f"{name}.")]
+    keys = [k for k in keys if {repr(f.get(k)) for f in flat} != {repr(None)}]
     out = []
     for key in keys:
         values = {repr(f.get(key, "<absent>")) for f in flat}
@@ -221,6 +240,32 @@ def kept_setting(runs: list[Run]) -> dict:
 
 
 # ------------------------------------------------------------------------------ per-run scores
+
+
+def tuning_table(runs: list[Run]) -> list[str]:
+    """Every setting tried, per learner and weighting: the settings in which the tuning runs
+    differ (seeds and theories aside), the mean validation success over each run's curve, the
+    runs behind it, and the setting kept (:func:`kept_setting`)."""
+    lines = []
+    for (learner, weighting), members in sorted(by_kind(runs).items()):
+        tuned, scores, best = setting_scores(members)
+        theories = sorted({m.theory_size for m in members})  # one, unused, for the inductive learner alone
+        theories = theories if weighting != "none" or len(theories) > 1 else ["-"]
+        seeds = sorted({m.seed for m in members})
+        lines += [
+            "",
+            f"### {learner}, weighting={weighting}: {', '.join(tuned) or 'one setting'} "
+            f"(theories {', '.join(map(str, theories))}; seeds {', '.join(map(str, seeds))})",
+            "",
+            "| " + " | ".join(tuned) + " | runs | mean validation success | kept |",
+            "|" + "---|" * (len(tuned) + 3),
+        ]
+        for key in sorted(
+            scores, key=lambda k: [(0, v, "") if isinstance(v, int | float) else (1, 0, str(v)) for v in k]
+        ):
+            cells = [*map(str, key), str(len(scores[key])), f"{np.mean(scores[key]):.3f}", "yes" if key == best else ""]
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 @dataclass
@@ -481,10 +526,7 @@ def _decide(holds: bool, fails: bool) -> str:
 def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: Path, title: str) -> None:
     """One curve per theory (colour: log training size), the inductive curve bold grey, bands:
     95% bootstrap intervals of the IQM."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     sizes = sorted(s for (lrn, w, s) in curves if lrn == learner and w == weighting)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -507,9 +549,7 @@ def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right", ncol=2)
     fig.tight_layout()
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def write_curves_csv(runs: list[Run], path: Path) -> None:

@@ -1,4 +1,6 @@
-"""Shared helpers for domain theories: where they live, how one is trained, Fig. 3c."""
+"""The task's domain theories: where they live (a hash of task and settings), how one is
+trained from the recipe's settings, loading one (trained first when missing), Fig. 3c.
+``recipes/pretrain_theories.py`` is the entry point."""
 
 from __future__ import annotations
 
@@ -9,15 +11,12 @@ import os
 import time
 from pathlib import Path
 
-import torch
-
-from ebnn_rl._utils import atomic_write
-from ebnn_rl.models import ActionModels
-from envs.navigation import task_config
+from ebnn_rl import models as models_lib
+from ebnn_rl.io import atomic_write
+from ebnn_rl.models import ActionModels, explanation_size
+from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM, task_config
 from envs.transitions import collect_transitions
-
-OBS_DIM, NUM_ACTIONS, ANGLE_DIMS = 4, 5, (1, 3)
-
+from recipes.outputs import pyplot, save_figure
 
 # The settings that make a theory what it is: a theory trained under other ones is another file.
 TRAINING_KEYS = (
@@ -75,18 +74,6 @@ def train_theories(theory_cfg, task: dict, sizes, *, overwrite: bool = False, pr
     return rows
 
 
-def explanation_size(models: ActionModels, transitions) -> dict[str, float]:
-    """How far a theory's explanations are from "no theory" on ``transitions``: the mean
-    ``‖J − I‖_F`` of its model Jacobians (0 for a constant increment, i.e. ``s' = s + const``)
-    and the mean ``‖ρ‖`` of its reward gradients (0 for a constant reward head)."""
-    _, _, jac, rho = models.explain(transitions["observation"], transitions["action"])
-    eye = torch.eye(models.obs_dim, dtype=jac.dtype)
-    return {
-        "jacobian_deviation": (jac - eye).norm(dim=(-2, -1)).mean().item(),
-        "reward_gradient_norm": rho.norm(dim=-1).mean().item(),
-    }
-
-
 def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
     """One theory: its prior chosen by cross-validation on ``transitions`` alone
     (:func:`select_prior`), then fitted on all of them; held-out errors and provenance in its
@@ -109,72 +96,20 @@ def fit_theory(theory_cfg, transitions, held_out, task: dict) -> ActionModels:
 
 
 def select_prior(theory_cfg, transitions) -> tuple[float, dict[str, float]]:
-    """The weight prior of one theory, chosen from ``theory_cfg.priors`` by K-fold
-    cross-validation on its own training ``transitions`` (pose ``i``'s five transitions in fold
-    ``i mod K``): the prior with the least mean validation loss (squared errors of the state
-    increments and the reward, each over its spread in ``transitions``) wins. A fixed prior
-    (``priors`` of one value) skips it.
-
-    A prior fixed for every size (``3/n`` per example) shrank the 5-example theory to constants
-    (``J = I``, ``ρ = 0``): no theory at all. Chosen this way, every size gets the prior its own
-    data support. All ``priors x K x 5`` fits are one stacked :class:`ActionModels` (a
-    "virtual action" each), trained for ``selection_steps`` steps of ``selection_batch_size`` each.
-
-    Returns ``(prior, {prior: validation loss})``.
-    """
-    priors = [float(p) for p in theory_cfg.priors]
-    if len(priors) == 1:
-        return priors[0], {}
-    n_poses = transitions.numel() // NUM_ACTIONS
-    folds = min(int(theory_cfg.folds), n_poses)
-    fold = torch.arange(transitions.numel()) // NUM_ACTIONS % folds
-    action = transitions["action"].argmax(-1)
-    split = {"train": ([], []), "valid": ([], [])}
-    for p in range(len(priors)):
-        for k in range(folds):
-            virtual = (p * folds + k) * NUM_ACTIONS
-            for name, rows in (("train", fold != k), ("valid", fold == k)):
-                rows = rows.nonzero().squeeze(-1)
-                split[name][0].append(rows)
-                split[name][1].append(virtual + action[rows])
-    n_virtual = len(priors) * folds * NUM_ACTIONS
-    train, valid = (_relabel(transitions, *split[name], n_virtual) for name in ("train", "valid"))
-    per_virtual = torch.tensor(priors).repeat_interleave(folds * NUM_ACTIONS)
-    steps, batch = theory_cfg.selection_steps, theory_cfg.selection_batch_size
-    models = _fit(theory_cfg, train, n_virtual, per_virtual, steps, batch)
-    which = valid["action"].argmax(-1) // (folds * NUM_ACTIONS)
-    scale = _output_scale(models, transitions)
-    with torch.no_grad():
-        pred_obs, pred_rew = models(valid["observation"], valid["action"])
-        error = torch.cat(
-            [models.increments(valid["next", "observation"], pred_obs), pred_rew - valid["next", "reward"]], -1
-        )
-        loss = (error / scale).pow(2).mean(-1)
-    scores = {str(prior): loss[which == p].mean().item() for p, prior in enumerate(priors)}
-    best = min(priors, key=lambda prior: scores[str(prior)])
-    return best, scores
+    """:func:`ebnn_rl.models.select_prior` with the theory's settings (``priors``, ``folds``,
+    ``selection_steps`` of ``selection_batch_size``)."""
+    c = theory_cfg  # a single prior needs no selection settings
+    return models_lib.select_prior(
+        transitions, c.priors, folds=c.get("folds"), steps=c.get("selection_steps"),
+        batch_size=c.get("selection_batch_size"), hidden=c.hidden, lr=c.lr, seed=c.seed, angle_dims=ANGLE_DIMS,
+    )  # fmt: skip
 
 
 def _fit(theory_cfg, transitions, num_actions: int, prior, steps: int, batch_size: int) -> ActionModels:
-    models = ActionModels(OBS_DIM, num_actions, theory_cfg.hidden, angle_dims=ANGLE_DIMS)
-    return models.fit(
-        transitions, steps=steps, batch_size=batch_size, lr=theory_cfg.lr, prior=prior, seed=theory_cfg.seed
-    )
-
-
-def _relabel(transitions, rows: list, actions: list, n_virtual: int):
-    data = transitions[torch.cat(rows)].clone()
-    data["action"] = torch.nn.functional.one_hot(torch.cat(actions), n_virtual)
-    return data
-
-
-def _output_scale(models: ActionModels, transitions) -> torch.Tensor:
-    """The spread of the outputs (increments, reward) over all of a size's transitions: one
-    scale for every fold, so that a fold whose own rewards happen to be constant (a floored
-    normaliser) does not dominate the score."""
-    obs, nxt = transitions["observation"], transitions["next", "observation"]
-    out = torch.cat([models.increments(obs, nxt), transitions["next", "reward"]], -1)
-    return out.std(0, correction=0).clamp_min(1e-2)
+    return models_lib.fit_action_models(
+        transitions, num_actions, theory_cfg.hidden, prior, steps=steps, batch_size=batch_size, lr=theory_cfg.lr,
+        seed=theory_cfg.seed, angle_dims=ANGLE_DIMS,
+    )  # fmt: skip
 
 
 def load_theory(theory_cfg, size: int, task: dict, *, progress: bool = False) -> ActionModels:
@@ -187,10 +122,7 @@ def load_theory(theory_cfg, size: int, task: dict, *, progress: bool = False) ->
 
 def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path, Path]:
     """``fig3c.csv`` and ``fig3c.png``: held-out squared error against training size (log-log)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     results_dir = Path(results_dir)
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -211,7 +143,5 @@ def write_fig3c(rows: list[dict], results_dir: str | os.PathLike) -> tuple[Path,
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_write(png_path, "wb") as f:
-        fig.savefig(f, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, png_path)
     return csv_path, png_path

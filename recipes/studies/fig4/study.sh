@@ -4,15 +4,15 @@
 #   2. EBNN's own settings (LOB*'s e_max, then the neural slope_coef), on a weak, a middle and the
 #      best theory, with the winners of step 1;
 #   3. the reporting sweep (test starts, seeds 0-9) with every winner;
-#   4. the report: python recipes/fig4.py (pass results_dir=... overwrite=true to replace results).
-# Each step reads the setting the previous one kept (recipes/tuned.py). Extra arguments go to fig4.py.
-#   bash recipes/study.sh results_dir=recipes/results overwrite=true
-#   STUDY_STEPS="sweep report" bash recipes/study.sh ...   # some steps only (the tuning already run)
+#   4. the report: python recipes/studies/fig4/report.py (pass results_dir=... overwrite=true to replace results).
+# Each step reads the setting the previous one kept (recipes/studies/tuned.py). Extra arguments go to fig4.py.
+#   bash recipes/studies/fig4/study.sh results_dir=recipes/results overwrite=true
+#   STUDY_STEPS="sweep report" bash recipes/studies/fig4/study.sh ...   # some steps only (the tuning already run)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../.."
 study_name=study default_steps="tune sweep report"
-# shellcheck source=recipes/study_lib.sh
-source recipes/study_lib.sh
+# shellcheck source=recipes/studies/common.sh
+source recipes/studies/common.sh
 
 if step tune; then
   clock "tuning, step 1: shared inductive settings"
@@ -43,7 +43,7 @@ if step sweep; then
 fi
 if step report; then
   clock "report"
-  python recipes/fig4.py sweep_dirs="[$out/fig4]" \
+  python recipes/studies/fig4/report.py sweep_dirs="[$out/fig4]" \
     tuning_dirs="[$out/tune_inductive,$out/tune_ebnn,$out/tune_mlp_inductive,$out/tune_mlp_ebnn]" "$@"
 fi
 clock "done"

@@ -1,7 +1,7 @@
 """Lifelong EBNN's aggregation: runs by method, refinement, theory and task; the refined theory's
-held-out error along the way; transfer totals; the two figures. ``recipes/lifelong.py``
-composes them; per-run scores and intervals are Fig. 4's (``fig4_report``), grouping the
-model-based study's (``model_based_report``)."""
+held-out error along the way; transfer totals; the two figures. ``recipes/studies/lifelong/report.py``
+composes them; per-run scores and intervals are Fig. 4's (``recipes.studies.common``), grouping the
+model-based study's (``model_based.tables``)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ebnn_rl._utils import atomic_write
-from recipes import fig4_report as R
-from recipes import model_based_report as M
+from recipes.outputs import pyplot, save_figure
+from recipes.studies import common as R
+from recipes.studies.model_based import tables as M
 
-TASKS_DIR = Path(__file__).resolve().parent / "config" / "task"
+TASKS_DIR = Path(__file__).resolve().parents[2] / "config" / "task"
 ORIGINAL = "navigation"
 
 
@@ -112,10 +112,7 @@ def ratio_of_totals(a: list[Condition], b: list[Condition], reps: int) -> R.Esti
 def plot_lifelong(curves: dict[tuple, R.Curve], errors: dict[tuple, dict], theories, path: Path) -> None:
     """Per theory: EBNN's curve with the frozen and the refined theory and the inductive curve
     (top); the refined theory's held-out error over the episodes against the frozen one (bottom)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, len(theories), figsize=(3.6 * len(theories), 6.0), squeeze=False, sharex=True)
     styles = {"none": ("C0", "frozen theory"), "online": ("C1", "refined online")}
@@ -156,17 +153,12 @@ def plot_lifelong(curves: dict[tuple, R.Curve], errors: dict[tuple, dict], theor
             ax.set_ylabel("held-out error (IQM)")
             ax.legend(fontsize=6, loc="upper right", title="dashed: frozen; dotted: frozen 202", title_fontsize=6)
     fig.tight_layout()
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_transfer(table: dict[str, dict[str, Condition]], path: Path) -> None:
     """Episodes to 80% per task (IQM, 95% interval), a bar per method."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     tasks = list(table)
     methods = [m for m in ("inductive", "EBNN, frozen theory", "EBNN, refined") if any(m in table[t] for t in tasks)]
@@ -184,6 +176,4 @@ def plot_transfer(table: dict[str, dict[str, Condition]], path: Path) -> None:
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -6,7 +6,7 @@ export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1
 out=${STUDY_DIR:-multirun}
 # resume=true: the same command again skips finished runs and resumes killed ones from their checkpoints
 train() { python recipes/train.py -m resume=true "$@"; }
-kept() { python recipes/tuned.py "$1"; }
+kept() { python recipes/studies/tuned.py "$1"; }
 clock() { echo "[${study_name:?}] $(date +%T) $*"; }
 steps=" ${STUDY_STEPS:-${default_steps:?}} "
 step() { [[ "$steps" == *" $1 "* ]]; }

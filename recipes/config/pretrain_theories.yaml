@@ -1,5 +1,5 @@
 # Train the nine domain theories and write recipes/results/fig3c.{csv,png}.
-#   python recipes/pretrain_domain_theories.py [theory.sizes=[5,80,1286]] [overwrite=true] [retrain=true]
+#   python recipes/pretrain_theories.py [theory.sizes=[5,80,1286]] [overwrite=true] [retrain=true]
 defaults:
   - task: navigation
   - theory: default

@@ -5,15 +5,15 @@
 #      the model-based study's, whose tuned Dyna settings it reads);
 #   B. the four task variants from scratch: inductive, EBNN with the original task's best theory,
 #      frozen and refined, 5 seeds;
-#   then the report: python recipes/lifelong.py (recipes/results/lifelong.{md,png}, transfer.png).
-# The Fig. 4 study (recipes/study.sh) and the model-based tuning (recipes/model_based.sh) come first.
-#   bash recipes/lifelong.sh results_dir=recipes/results overwrite=true
-#   STUDY_STEPS="transfer report" bash recipes/lifelong.sh ...   # some steps only
+#   then the report: python recipes/studies/lifelong/report.py (recipes/results/lifelong.{md,png}, transfer.png).
+# The Fig. 4 study (recipes/studies/fig4/study.sh) and the model-based tuning (recipes/studies/model_based/study.sh) come first.
+#   bash recipes/studies/lifelong/study.sh results_dir=recipes/results overwrite=true
+#   STUDY_STEPS="transfer report" bash recipes/studies/lifelong/study.sh ...   # some steps only
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../../.."
 study_name=lifelong default_steps="refine dyna transfer report"
-# shellcheck source=recipes/study_lib.sh
-source recipes/study_lib.sh
+# shellcheck source=recipes/studies/common.sh
+source recipes/studies/common.sh
 
 if step refine; then
   clock "study A: refined theories"
@@ -33,7 +33,7 @@ if step transfer; then
 fi
 if step report; then
   clock "report"
-  python recipes/lifelong.py fig4_dirs="[$out/fig4]" lifelong_dirs="[$out/lifelong]" \
+  python recipes/studies/lifelong/report.py fig4_dirs="[$out/fig4]" lifelong_dirs="[$out/lifelong]" \
     model_based_dirs="[$out/model_based]" transfer_dirs="[$out/transfer]" "$@"
 fi
 clock "done"

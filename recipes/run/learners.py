@@ -16,7 +16,7 @@ from ebnn_rl import keys
 from ebnn_rl.instance_q import LocalQuadraticQ, LocalQuadraticReplay
 from ebnn_rl.models import AngleEncoding
 from ebnn_rl.objectives import EBNNLoss
-from recipes.domain_theory import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
+from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
 
 LEARNERS = ("local_quadratic", "mlp")
 

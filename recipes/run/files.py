@@ -1,7 +1,7 @@
 """What a training run writes and reads back: ``metrics.csv``, checkpoints (with the run's
 resolved config, and the previous checkpoint kept until the new one is whole), RNG states.
 
-Every file is written through :func:`ebnn_rl._utils.atomic_write`: a kill leaves either the old
+Every file is written through :func:`ebnn_rl.io.atomic_write`: a kill leaves either the old
 file or the new one, never a part.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from ebnn_rl._utils import atomic_write, flatten, matches
+from ebnn_rl.io import atomic_write, flatten, matches
 
 METRIC_FIELDS = ("episode", "env_steps", "success_rate", "wall_time_s")
 THEORY_FIELDS = ("theory_state_error", "theory_reward_error")  # with refinement=online: the refined theory's
