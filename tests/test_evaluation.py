@@ -113,3 +113,22 @@ def test_a_memory_past_its_bound_is_cleared_and_scores_the_same():
     assert bounded.simulated > unbounded.simulated  # nothing carried from one evaluation to the next
     with pytest.raises(ValueError, match="memory_bytes"):
         Evaluator({}, starts, memory_bytes=-1)
+
+
+def test_a_memory_bound_above_zero_keeps_steps_until_it_is_passed():
+    from envs.evaluation import _NODE_BYTES
+
+    starts, policies = navigation.test_starts(12, 3), drifting_policies(3, seed=2)
+    first = Evaluator({}, starts)
+    first.success_rate(policies[0])
+    held = first.remembered  # what one evaluation leaves in memory
+    bounded, afresh = Evaluator({}, starts, memory_bytes=held * _NODE_BYTES), Evaluator({}, starts, memory_bytes=0)
+    simulated = []
+    for q in policies:
+        before = bounded.simulated, afresh.simulated
+        assert bounded.success_rate(q) == afresh.success_rate(q)
+        simulated.append((bounded.simulated - before[0], afresh.simulated - before[1]))
+    assert simulated[0][0] == simulated[0][1]  # the first evaluation: nothing to read back
+    assert 0 < simulated[1][0] < simulated[1][1]  # within the bound: the first one's steps read back
+    assert bounded.remembered <= held + simulated[2][0] + len(starts)  # past it: cleared before the third
+    assert simulated[2][0] == simulated[2][1]
