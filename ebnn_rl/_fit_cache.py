@@ -52,33 +52,33 @@ class FitCache:
         self.used[slots[slots >= 0]] = self.clock
         return slots
 
-    def make_room(self, n: int) -> None:
-        """Keeps the ``capacity − n`` slots asked for most recently (``n <= capacity``), in a new order."""
-        if len(self) + n <= self.capacity:
-            return
-        keep = np.sort(np.argsort(self.used[: len(self)], kind="stable")[len(self) - (self.capacity - n) :])
-        index = torch.from_numpy(keep).to(self.valid.device)
-        for f in self.fields.values():
-            f[: len(keep)] = f.index_select(0, index)
-        self.valid[: len(keep)] = self.valid.index_select(0, index)
-        self.used[: len(keep)] = self.used[keep]
-        self.keys = [self.keys[i] for i in keep.tolist()]
-        self.slots = {k: i for i, k in enumerate(self.keys)}
-
     def allocate(self, keys: list[bytes], like: dict[str, torch.Tensor]) -> np.ndarray:
-        """Slots for ``keys`` (distinct, not stored; the caller makes room), invalid for every
-        action; ``like`` holds each field with the queries first, for its shape and dtype."""
-        first, size = len(self), len(self) + len(keys)
+        """Slots for ``keys`` (distinct, none stored, at most ``capacity`` together with the keys
+        asked for in this call's :meth:`lookup`), invalid for every action: free slots first, then
+        the slots asked for least recently, taken over in place (the slots kept do not move, so a
+        full cache costs a new fit one slot's writes, not a copy of every kept fit). ``like`` holds
+        each field with the queries first, for its shape and dtype."""
         if not self.fields:  # every row at once, never copied: untouched rows take no memory
             self.fields = {name: f.new_empty(self.capacity, *f.shape[1:]) for name, f in like.items()}
             trust = like["trust"]
             self.valid = torch.zeros(self.capacity, trust.shape[1], dtype=torch.bool, device=trust.device)
             self.used = np.zeros(self.capacity, dtype=np.int64)
-        self.valid[first:size] = False
-        self.used[first:size] = self.clock
-        self.keys.extend(keys)
-        self.slots.update(zip(keys, range(first, size)))
-        return np.arange(first, size)
+        first = len(self)
+        free = np.arange(first, min(first + len(keys), self.capacity))
+        evicted = len(keys) - len(free)
+        if evicted:  # this call's slots were asked for now (lookup): the least recent are older
+            taken = np.argpartition(self.used[:first], evicted - 1)[:evicted] if evicted < first else np.arange(first)
+            for slot in taken.tolist():
+                del self.slots[self.keys[slot]]
+            free = np.concatenate([free, np.sort(taken)])
+        self.keys.extend([None] * (len(free) - evicted))
+        for slot, key in zip(free.tolist(), keys):
+            self.keys[slot] = key
+            self.slots[key] = slot
+        index = torch.from_numpy(free).to(self.valid.device)
+        self.valid[index] = False
+        self.used[free] = self.clock
+        return free
 
     def store(self, slots, actions: torch.Tensor | None, solved: dict[str, torch.Tensor]) -> None:
         """Writes fits at ``slots`` (``[m]`` or a slice) and marks them valid: of ``actions [m]``

@@ -60,10 +60,10 @@ def value_checks(mode: str):
 
 def checks_value(tensor: torch.Tensor) -> bool:
     """Whether a value check on ``tensor`` runs now (see :func:`value_checks`)."""
-    mode = _VALUE_CHECKS.get()
-    if mode == "never" or torch.compiler.is_compiling():
+    if torch.compiler.is_compiling():  # first: dynamo cannot trace a ContextVar read (a graph break)
         return False
-    return mode == "always" or tensor.device.type == "cpu"
+    mode = _VALUE_CHECKS.get()
+    return mode == "always" or (mode == "host" and tensor.device.type == "cpu")
 
 
 def wrap_angle(angle):

@@ -355,20 +355,20 @@ class LocalQuadraticQ(nn.Module):
             new.setdefault(keys[i], i)
         if len(set(keys)) > cache.capacity:  # more distinct queries than it holds: solved and used once
             return self._fit_all(query, self._neighbours(coords))
-        if len(cache) + len(new) > cache.capacity:  # no room: the least recently asked make way
-            cache.make_room(len(new))
-            slots = cache.lookup(keys)
         device = query.device
+        fresh = np.zeros(0, dtype=np.int64)
         if new:  # solved for every action at once, the way acting (one fresh observation) needs it
             rows = np.fromiter(new.values(), dtype=np.int64, count=len(new))
             solved = dict(zip(cache.FIELDS, self._solve_all(query[rows], self._neighbours(coords[rows]))))
-            fresh = cache.allocate(list(new), solved)
-            cache.store(slice(fresh[0], fresh[-1] + 1), None, solved)  # contiguous: copies
+            fresh = cache.allocate(list(new), solved)  # free slots, or those least recently asked for
+            contiguous = bool((np.diff(fresh) == 1).all())  # a slice copies, an index scatters
+            at = slice(fresh[0], fresh[-1] + 1) if contiguous else torch.from_numpy(fresh).to(device)
+            cache.store(at, None, solved)
             if len(new) == len(query):  # nothing kept was asked for: no gather
                 return self._combine(*(solved[name] for name in cache.GATHERED))
             slots = cache.lookup(keys)
         kept, rows = np.unique(slots, return_index=True)  # each slot once, at a row that asks for it
-        older = kept < len(cache) - len(new)  # kept from before: some of their fits may be stale
+        older = ~np.isin(kept, fresh)  # kept from before: some of their fits may be stale
         kept, rows = kept[older], rows[older]
         stale, action = np.nonzero(~cache.valid[torch.from_numpy(kept).to(device)].cpu().numpy())
         if len(stale):  # the (query, action) fits to solve again, in one batch

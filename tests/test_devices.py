@@ -113,18 +113,21 @@ def test_value_checks_are_set_per_thread():
 
 
 def test_explainer_estimator_and_loss_run_under_torch_compile():
+    """Each matches eager; the estimator and the loss, the update's hot path, compile to one graph
+    each (``fullgraph``: a graph break fails, as reading the value checks' context variable once
+    did, which ran the compiled update of ``bench_update.py`` at 4x its eager time)."""
     torch._dynamo.reset()
     theory = ActionModels(4, 5, 12, angle_dims=(1, 3))
     explainer = ModelJacobianExplainer(theory, max_prediction_error=1.0)
     td = episode()
     inputs = (td["observation"], td["action"], td["next", "observation"], td["next", "reward"])
-    compiled = torch.compile(explainer.explain)(*inputs)
+    compiled = torch.compile(explainer.explain)(*inputs)  # grouped by action: host reads, several graphs
     for key, value in explainer.explain(*inputs).items():
         torch.testing.assert_close(compiled[key], value)
     td = AccuracyWeighting("lob")(explainer(td))
     for lmbda in (0.0, 0.7):  # compiled, g_{t+1} by forward mode; TD(0) in closed form
         estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=lmbda, value_network=q_net())
-        torch.testing.assert_close(torch.compile(estimator.estimate)(td), estimator.estimate(td))
+        torch.testing.assert_close(torch.compile(estimator.estimate, fullgraph=True)(td), estimator.estimate(td))
     estimator(td)
     for weighting in ("none", "lob"):
         # Tangent Prop differentiates through an input gradient: eager takes it by double backward,
@@ -135,7 +138,7 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
         )
         loss = EBNNLoss(net, weighting=weighting, delay_value=False)
         loss.make_value_estimator(PrecomputedTargets())
-        compiled_loss = torch.compile(loss)
+        compiled_loss = torch.compile(loss, fullgraph=True)
         for batch in (td, td[:5]):  # a second size recompiles with dynamic shapes (a slice sampler's batches)
             grads = []
             for fn in (compiled_loss, loss):  # inductor, then eager

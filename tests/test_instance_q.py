@@ -454,6 +454,29 @@ def test_kept_and_new_queries_together_beyond_or_within_the_room(cache_size):
     assert len(q._cache) <= cache_size
 
 
+def test_a_full_cache_takes_over_the_least_recently_asked_slots_in_place():
+    """New queries take the slots of the least recently asked ones; every other kept fit stays
+    in its slot (the cache once compacted all of them for each new query: 25 ms per fresh
+    observation once 8,192 were kept, 4x a whole training run's time), and all give fresh fits."""
+    gen = torch.Generator().manual_seed(5)
+    q = _task_memory(100, gen, cache_size=6)
+    a, b, new = _task_states(3, gen), _task_states(3, gen), _task_states(2, gen)
+    q.evaluate(a)
+    q.evaluate(b)  # full
+    q.evaluate(a[:1])  # a[0] asked for after b: a[1] and a[2] are the least recent
+    before = dict(q._cache.slots)
+    _assert_same_as_fresh(q, torch.cat([new, a[:1]]))
+
+    def key(rows):
+        return [row.tobytes() for row in rows.numpy()]
+
+    stay = key(a[:1]) + key(b)
+    assert set(q._cache.slots) == set(stay + key(new))
+    assert all(q._cache.slots[k] == before[k] for k in stay)
+    assert sorted(q._cache.slots[k] for k in key(new)) == sorted(before[k] for k in key(a[1:]))
+    _assert_same_as_fresh(q, torch.cat([a[:1], b, new]))  # the fits in the taken-over slots are the new ones'
+
+
 def test_bad_cache_size():
     with pytest.raises(ValueError, match="cache_size"):
         LocalQuadraticQ(4, 5, cache_size=-1)
