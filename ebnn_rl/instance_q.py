@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
-from ebnn_rl import keys
+from ebnn_rl import _small_fit, keys
 from ebnn_rl._fit_cache import FitCache
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.functional import _check_finite, check_angle_dims, checks_value, wrap_angle
@@ -145,7 +145,7 @@ class LocalQuadraticQ(nn.Module):
         self.states, self.slopes = torch.zeros(0, d, device=device), torch.zeros(0, d, device=device)
         self.actions = torch.zeros(0, dtype=torch.long, device=device)
         self.values, self.weights = torch.zeros(0, device=device), torch.zeros(0, device=device)
-        self._trees = self._table = None
+        self._trees = self._table = self._grouped = None
         self._cache.clear()
 
     def __len__(self) -> int:
@@ -172,7 +172,7 @@ class LocalQuadraticQ(nn.Module):
         self.values = torch.cat([self.values, values])
         self.slopes = torch.cat([self.slopes, slopes])
         self.weights = torch.cat([self.weights, weights])
-        self._trees = self._table = None
+        self._trees = self._table = self._grouped = None
         if kept:  # the fits the new instances enter are dropped, the rest stay valid
             self._cache.added(obs, index, self._delta)
             self._checked()
@@ -211,7 +211,7 @@ class LocalQuadraticQ(nn.Module):
         for name in _FIELDS:
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name], device=self.feature_scale.device))
-        self._trees = self._table = None
+        self._trees = self._table = self._grouped = None
         self._cache.clear()
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
@@ -243,7 +243,10 @@ class LocalQuadraticQ(nn.Module):
         lead, dtype = observation.shape[:-1], observation.dtype
         query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
         coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
-        if len(self) and len(query):
+        if len(self) and len(query) <= _small_fit.SMALL_BATCH and query.device.type == "cpu":
+            fits = _small_fit.small_fits(self, query.double().numpy(), coords)  # a few queries: numpy is faster
+            value, grad = (torch.from_numpy(t).to(query) for t in fits)
+        elif len(self) and len(query):
             value, grad = self._fits(query, coords)
         else:  # an empty memory: every value and gradient is 0
             value = query.new_zeros(len(query), self.num_actions)
@@ -300,6 +303,25 @@ class LocalQuadraticQ(nn.Module):
                 trees.append(_ActionIndex(idx, coords[idx], box) if len(idx) else None)
             self._trees = (_snapshot(self.states, self.actions), trees)
         return self._trees[1]
+
+    def _groups(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Each action's memory positions ``[A, m]`` (-1 padding, ``m`` the most instances of an
+        action) and their states ``[A, m, d]`` (float64, 0 padding), for the small batches' brute
+        force (:mod:`~ebnn_rl._small_fit`); ``None`` for a memory too large for it. Built when
+        first needed after the memory's states or actions changed, as :meth:`_index`."""
+        if self._grouped is None or not _unchanged(self._grouped[0], self.states, self.actions):
+            actions = self.actions.cpu().numpy()
+            counts = np.bincount(actions, minlength=self.num_actions)
+            groups = None
+            if counts.max() <= _small_fit.BRUTE_FORCE:
+                order = np.argsort(actions, kind="stable")
+                column = np.arange(len(actions)) - np.repeat(np.cumsum(counts) - counts, counts)
+                positions = np.full((self.num_actions, counts.max()), -1, dtype=np.int64)
+                positions[actions[order], column] = order
+                states = np.where(positions[..., None] >= 0, self._packed().numpy()[positions, : self.obs_dim], 0.0)
+                groups = positions, states
+            self._grouped = (_snapshot(self.states, self.actions), groups)
+        return self._grouped[1]
 
     def _neighbours(self, coords: np.ndarray, periodic: bool = False) -> torch.Tensor:
         """The ``k = inductive_neighbours`` nearest instances of every action to the queries at

@@ -8,8 +8,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from ebnn_rl import _small_fit, keys
 from ebnn_rl import functional as F
-from ebnn_rl import keys
 from ebnn_rl.estimators import TDLambdaSlopeEstimator
 from ebnn_rl.instance_q import LocalQuadraticQ
 
@@ -361,6 +361,13 @@ def test_the_replay_step_trains_the_paper_learner_from_the_library_alone():
 
 # ------------------------------------------------------------------ kept fits (the fit cache)
 
+
+@pytest.fixture
+def batched_fits(monkeypatch):
+    """Every batch through the batched torch fits and their cache (small ones skip both by default)."""
+    monkeypatch.setattr(_small_fit, "SMALL_BATCH", 0)
+
+
 _BOX_LOW, _BOX_SPAN = torch.tensor([0.0, -3.14, 0.0, -3.14]), torch.tensor([2.0, 6.28, 2.0, 6.28])
 _TASK_Q = {"angle_dims": (1, 3), "feature_scale": torch.tensor([0.3, 1.0, 0.3, 1.0])}  # the task's metric
 
@@ -389,6 +396,7 @@ def _assert_same_as_fresh(q, queries):
     assert torch.equal(value, fresh_value) and torch.equal(grad, fresh_grad)
 
 
+@pytest.mark.usefixtures("batched_fits")
 def test_kept_fits_equal_fresh_ones_as_replay_grows_and_retargets_the_memory():
     """Replay's pattern (new instances, every target rewritten, a few slope weights changed, the
     same states queried again): bitwise the values and gradients of fits solved anew, while most
@@ -412,6 +420,7 @@ def test_kept_fits_equal_fresh_ones_as_replay_grows_and_retargets_the_memory():
     assert min(reused) > 0.5  # most fits survive an episode's new instances
 
 
+@pytest.mark.usefixtures("batched_fits")
 def test_kept_fits_are_dropped_when_the_memory_is_replaced_moved_or_loaded():
     gen = torch.Generator().manual_seed(1)
     q = _task_memory(200, gen)
@@ -431,6 +440,7 @@ def test_kept_fits_are_dropped_when_the_memory_is_replaced_moved_or_loaded():
     _assert_same_as_fresh(q, queries)
 
 
+@pytest.mark.usefixtures("batched_fits")
 @pytest.mark.parametrize("cache_size", [0, 7, 40])
 def test_a_full_or_absent_cache_gives_the_same_fits(cache_size):
     gen = torch.Generator().manual_seed(2)
@@ -441,6 +451,7 @@ def test_a_full_or_absent_cache_gives_the_same_fits(cache_size):
     assert len(q._cache) <= cache_size
 
 
+@pytest.mark.usefixtures("batched_fits")
 @pytest.mark.parametrize("cache_size", [10, 12])
 def test_kept_and_new_queries_together_beyond_or_within_the_room(cache_size):
     """6 kept queries asked again with 5 new ones: 11 distinct, more than 10 rows (solved and not
@@ -454,6 +465,7 @@ def test_kept_and_new_queries_together_beyond_or_within_the_room(cache_size):
     assert len(q._cache) <= cache_size
 
 
+@pytest.mark.usefixtures("batched_fits")
 def test_a_full_cache_takes_over_the_least_recently_asked_slots_in_place():
     """New queries take the slots of the least recently asked ones; every other kept fit stays
     in its slot (the cache once compacted all of them for each new query: 25 ms per fresh
@@ -482,6 +494,7 @@ def test_bad_cache_size():
         LocalQuadraticQ(4, 5, cache_size=-1)
 
 
+@pytest.mark.usefixtures("batched_fits")
 @pytest.mark.parametrize("many, chunk", [(5, 2), (4096, 3)])
 def test_many_new_instances_at_once_and_chunked_staleness_tests(monkeypatch, many, chunk):
     """More new instances than ``_MANY_NEW`` empty the kept fits; fewer are tested ``_CHUNK`` at a time."""
@@ -497,3 +510,36 @@ def test_many_new_instances_at_once_and_chunked_staleness_tests(monkeypatch, man
           torch.randn(7, 4, generator=gen), torch.rand(7, 1, generator=gen))  # fmt: skip
     assert (len(q._cache) == 0) == (7 > many)
     _assert_same_as_fresh(q, queries)
+
+
+# ------------------------------------------------------------------ small batches (numpy)
+
+
+@pytest.mark.parametrize("bounded", [True, False])
+@pytest.mark.parametrize("brute_force", [True, False])
+def test_small_batches_give_the_batched_fits_values(monkeypatch, bounded, brute_force):
+    """A few queries at once (acting) are fitted in numpy, their neighbours from every distance
+    or (a memory too large for that) the KD-trees: the batched torch fits' values and gradients to
+    rounding, on instances, across the ±π cut, for an action with fewer than ``k`` instances and
+    one with none, among duplicate instances."""
+    if not brute_force:
+        monkeypatch.setattr(_small_fit, "BRUTE_FORCE", 0)
+    gen = torch.Generator().manual_seed(6)
+    q = LocalQuadraticQ(4, 5, **_TASK_Q, inductive_neighbours=9, bounded=bounded, cache_size=0).double()
+    n = 60
+    states = _task_states(n, gen).double()
+    actions = torch.randint(0, 3, (n,), generator=gen)
+    actions[:4] = 3  # 4 < k instances of action 3, none of action 4
+    targets = [torch.randn(n, 1, generator=gen), torch.randn(n, 4, generator=gen), torch.rand(n, 1, generator=gen)]
+    for t in (states, actions, *targets):  # duplicates: whichever of them a search takes first, the same fit
+        t[10:13] = t[9]
+    q.add(states, actions, *(t.double() for t in targets))
+    near_cut = torch.tensor([[0.5, math.pi - 1e-3, 1.0, -math.pi + 1e-3], [1.5, -math.pi + 1e-4, 0.2, math.pi]])
+    queries = torch.cat([_task_states(10, gen).double(), states[[5, 9, 40]], near_cut.double()])
+    value, grad = q.evaluate(queries)
+    assert (q._grouped[1] is not None) == brute_force  # the small path ran, with the search asked for
+    monkeypatch.setattr(_small_fit, "SMALL_BATCH", 0)
+    batched_value, batched_grad = q.evaluate(queries)
+    torch.testing.assert_close(value, batched_value, rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(grad, batched_grad, rtol=1e-9, atol=1e-9)
+    assert (value[:, 4] == 0).all() and (value[:, 3] != 0).all()  # no instances: 0; fewer than k: fitted

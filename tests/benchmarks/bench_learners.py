@@ -1,5 +1,6 @@
-"""LocalQuadraticQ queries per second at several memory sizes, and EBNNLoss forward + backward
-time per batch against the value-only loss, in one run.
+"""LocalQuadraticQ queries per second at several memory sizes (fresh queries, replay's pattern,
+acting on one observation), and EBNNLoss forward + backward time per batch against the
+value-only loss, in one run.
 
     python tests/benchmarks/bench_learners.py [--threads 2] [--queries 4096] [--batch 256]
 """
@@ -7,13 +8,14 @@ time per batch against the value-only loss, in one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import torch
 from _timing import timed
 from tensordict import TensorDict
 
-from ebnn_rl import keys
+from ebnn_rl import _small_fit, keys
 from ebnn_rl.estimators import PrecomputedTargets
 from ebnn_rl.instance_q import LocalQuadraticQ
 from ebnn_rl.objectives import EBNNLoss
@@ -68,7 +70,7 @@ def _states(n: int, gen) -> torch.Tensor:
 def bench_reuse(sizes, sweeps: int) -> None:
     """Replay's pattern: every stored state queried again after an episode adds 20 instances and
     every target is rewritten (slope weights kept): the kept fits against none kept
-    (``cache_size=0``), the same memories side by side; then one fresh observation (acting)."""
+    (``cache_size=0``), the same memories side by side."""
     print("\nreplay sweeps: 20 new instances, all targets rewritten, every stored state queried again")
     print(f"{'instances/action':>17s}{'kept q/s':>14s}{'none kept q/s':>16s}{'kept / none':>14s}{'solved':>10s}")
     for size in sizes:
@@ -92,15 +94,38 @@ def bench_reuse(sizes, sweeps: int) -> None:
         n = min(len(kept), 4096) * sweeps
         print(f"{size:17,d}{n / times['kept']:14,.0f}{n / times['none']:16,.0f}"
               f"{times['none'] / times['kept']:13.2f}x{solved / (n * 5):10.1%}")  # fmt: skip
-    print("\none fresh observation (acting), 10,000 instances per action; target 0.3 ms")
-    kept, none = _memory(10_000), _memory(10_000, cache_size=0)
-    gen = torch.Generator().manual_seed(2)
-    for name, q in (("kept", kept), ("none kept", none)):
-        obs = _states(200, gen)
-        q.evaluate(obs[:1])
-        fresh = iter(obs)
-        ms = 1e3 * timed(lambda q=q, fresh=fresh: q.evaluate(next(fresh)[None]), 150)
-        print(f"{name:>17s}{ms:10.3f} ms ({ms / 0.3:.2f}x the target)")
+
+
+def bench_acting(sizes) -> None:
+    """One fresh observation (acting), side by side: the small-batch numpy fits (neighbours by
+    every distance up to ``BRUTE_FORCE`` instances per action, else the KD-trees) against the
+    batched torch fits, with the cache empty, full (8,192 fits kept) and none."""
+    brute = _small_fit.BRUTE_FORCE
+    print(f"\none fresh observation (acting), ms; target 0.3 ms (numpy: brute force up to {brute} per action)")
+    print(f"{'instances/action':>17s}{'numpy':>10s}{'torch':>10s}{'torch, full':>13s}{'none kept':>11s}"
+          f"{'torch/numpy':>13s}{'numpy/target':>14s}")  # fmt: skip
+    for size in sizes:
+        q, full, none = _memory(size), _memory(size), _memory(size, cache_size=0)
+        full.evaluate(_states(8192, torch.Generator().manual_seed(3)))  # 8,192 kept fits: the cache is full
+        gen = torch.Generator().manual_seed(2)
+        ms = {}
+        for name, model, small in (("numpy", q, None), ("torch", q, 0), ("full", full, 0), ("none", none, 0)):
+            obs = iter(_states(400, gen))
+            with _small_batch(small):
+                ms[name] = 1e3 * timed(lambda m=model, obs=obs: m.evaluate(next(obs)[None]), 150)
+        cells = f"{ms['numpy']:10.3f}{ms['torch']:10.3f}{ms['full']:13.3f}{ms['none']:11.3f}"
+        print(f"{size:17,d}{cells}{ms['torch'] / ms['numpy']:12.2f}x{ms['numpy'] / 0.3:13.2f}x")
+
+
+@contextlib.contextmanager
+def _small_batch(size):
+    """``_small_fit.SMALL_BATCH`` set to ``size`` for the block (``None``: left as it is)."""
+    before = _small_fit.SMALL_BATCH
+    _small_fit.SMALL_BATCH = before if size is None else size
+    try:
+        yield
+    finally:
+        _small_fit.SMALL_BATCH = before
 
 
 def bench_loss(batch: int, repeats: int) -> None:
@@ -145,6 +170,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     bench_instance_q((1_000, 10_000, 50_000), args.queries, args.repeats)
     bench_reuse((500, 10_000), args.sweeps)
+    bench_acting((240, 1_000, 10_000))
     bench_loss(args.batch, max(args.repeats, 50))
 
 
