@@ -93,6 +93,19 @@ def test_the_study_steps_load_no_torch_until_a_job_runs():
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.parametrize(
+    "args, overwrite", [((), "false"), (("results_dir=x",), "false"), (("overwrite=true", "results_dir=x"), "true")]
+)
+def test_the_study_helpers_take_any_arguments(args, overwrite):
+    """Sourced under ``set -euo pipefail`` as the study scripts do, with or without ``overwrite=``
+    among the extra arguments: a last argument that was not ``overwrite=...`` once failed the
+    source, and the study ended at once, silently, with status 1."""
+    script = 'set -euo pipefail; study_name=t default_steps="a b"; source recipes/studies/common.sh; echo "$overwrite"'
+    out = subprocess.run(["bash", "-c", script, "study", *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == overwrite
+
+
 def test_smoke_run_mlp(tmp_path, theory_dir):
     run_dir = tmp_path / "mlp"
     overrides = ["learner=mlp", "episodes=4", "evaluation.eval_every=2", "evaluation.test_starts=10",

@@ -11,4 +11,6 @@ clock() { echo "[${study_name:?}] $(date +%T) $*"; }
 steps=" ${STUDY_STEPS:-${default_steps:?}} "
 step() { [[ "$steps" == *" $1 "* ]]; }
 overwrite=false  # the study's own overwrite=..., for the steps that write results of their own
-for arg in "$@"; do [[ "$arg" == overwrite=* ]] && overwrite=${arg#overwrite=}; done
+for arg in "$@"; do  # an if, not `[[ ]] &&`: a last argument that is not overwrite=... would fail the source under set -e
+  if [[ "$arg" == overwrite=* ]]; then overwrite=${arg#overwrite=}; fi
+done
