@@ -261,25 +261,13 @@ class LocalQuadraticQ(nn.Module):
     # ----------------------------------------------------------------------------- neighbours
 
     def _search_coordinates(self, x: torch.Tensor) -> np.ndarray:
-        """The metric's coordinates ``x / σ``, angles shifted into ``[0, 2π/σ)``: with the KD-tree's
-        periodic ``boxsize`` the distance is ``‖wrap(x_i − x) / σ‖``, the fit's own ``‖δ_i‖``."""
-        coords = (x.detach().cpu().double() / self.feature_scale.cpu().double()).numpy()
-        if not np.isfinite(coords).all():
-            raise ValueError("observation has NaN or inf entries")
-        box = self._boxsize()
-        if self.angle_dims:
-            dims = list(self.angle_dims)
-            period = box[dims]
-            shifted = np.mod(coords[:, dims] + period / 2, period)
-            coords[:, dims] = np.where(shifted >= period, 0.0, shifted)  # mod may round up to the period
-        return coords
+        """The metric's coordinates (:func:`periodic_coordinates`): with the KD-tree's periodic
+        ``boxsize`` the distance is ``‖wrap(x_i − x) / σ‖``, the fit's own ``‖δ_i‖``."""
+        return periodic_coordinates(x, self.feature_scale, self.angle_dims)[0]
 
     def _boxsize(self) -> np.ndarray:
         """KD-tree periods: ``2π / σ_j`` for angles, 0 (not periodic) for the rest."""
-        box = np.zeros(self.obs_dim)
-        dims = list(self.angle_dims)
-        box[dims] = 2 * math.pi / self.feature_scale.cpu().double().numpy()[dims]
-        return box
+        return periodic_box(self.feature_scale, self.angle_dims)
 
     def _packed(self) -> torch.Tensor:
         """The memory as one float64 table ``[n, 2d + 2]`` (state, value, slope, weight), so that a
@@ -634,6 +622,31 @@ class _ActionIndex:
         if self._periodic is None:
             self._periodic = cKDTree(self.coords, boxsize=self.box)
         return self._periodic
+
+
+def periodic_box(scale: torch.Tensor, angle_dims) -> np.ndarray:
+    """``cKDTree``'s ``boxsize`` for the metric ``‖wrap(x_i − x) / σ‖``: ``2π / σ_j`` for the
+    angles, 0 (not periodic) for the rest. ``scale`` ``[d]``."""
+    scale = scale.detach().cpu().double().numpy()
+    box = np.zeros(len(scale))
+    dims = list(angle_dims)
+    box[dims] = 2 * math.pi / scale[dims]
+    return box
+
+
+def periodic_coordinates(x: torch.Tensor, scale: torch.Tensor, angle_dims) -> tuple[np.ndarray, np.ndarray]:
+    """``x [N, d]`` as KD-tree coordinates ``x / σ`` (float64, on the host), angles shifted into
+    ``[0, 2π/σ)``, and their :func:`periodic_box`; refuses NaN or inf entries."""
+    coords = (x.detach().cpu().double() / scale.detach().cpu().double()).numpy()
+    if not np.isfinite(coords).all():
+        raise ValueError("observation has NaN or inf entries")
+    box = periodic_box(scale, angle_dims)
+    if angle_dims:
+        dims = list(angle_dims)
+        period = box[dims]
+        shifted = np.mod(coords[:, dims] + period / 2, period)
+        coords[:, dims] = np.where(shifted >= period, 0.0, shifted)  # mod may round up to the period
+    return coords, box
 
 
 def _snapshot(*tensors: torch.Tensor) -> tuple:

@@ -147,6 +147,10 @@ class DynaImagination:
         terminal_reward: ``|r̂|`` at which a predicted step ends its episode (the task's rule: see
             the module's docstring).
         generator: a ``torch.Generator`` to draw from, or ``None`` (torch's global one).
+        trust: ``None`` (Dyna: every rollout kept), or ``observation [N, d] -> c [N, 1]`` (a
+            :class:`~ebnn_rl.gating.TheoryTrust`): each rollout is kept with probability ``c`` of
+            its start state, and where the trust says it trusts nothing (``trusts_nothing()``)
+            nothing is drawn at all, so the run's random numbers are those of a run without Dyna.
     """
 
     @dataclasses.dataclass
@@ -164,7 +168,7 @@ class DynaImagination:
 
     def __init__(
         self, model, action_values, *, rollouts: int, horizon: int, num_actions: int, terminal_reward: float,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | None = None, trust=None,
     ):  # fmt: skip
         for name, value in (("rollouts", rollouts), ("horizon", horizon), ("num_actions", num_actions)):
             if not isinstance(value, int) or value < 1:
@@ -175,6 +179,7 @@ class DynaImagination:
         self.model, self.action_values = model, action_values
         self.rollouts, self.horizon = rollouts, horizon
         self.num_actions, self.terminal_reward, self.generator = num_actions, terminal_reward, generator
+        self.trust = trust
         self.tensor_keys = self._AcceptedKeys()
 
     def set_keys(self, **kwargs: NestedKey) -> DynaImagination:
@@ -191,8 +196,15 @@ class DynaImagination:
         if self.generator is not None and self.generator.device != starts.device:
             raise ValueError(f"generator is on {self.generator.device}, the starts on {starts.device}: use one device")
         device = starts.device
+        if self.trust is not None and self.trust.trusts_nothing():
+            return self._layout([], first_traj_id, starts)
         obs = starts[torch.randint(len(starts), (self.rollouts,), generator=self.generator, device=device)]
-        alive = torch.ones(self.rollouts, dtype=torch.bool, device=device)
+        if self.trust is not None:  # a rollout from s kept with probability c(s)
+            keep = torch.rand(len(obs), generator=self.generator, device=device) < self.trust(obs).reshape(-1)
+            obs = obs[keep]
+            if not len(obs):
+                return self._layout([], first_traj_id, starts)
+        alive = torch.ones(len(obs), dtype=torch.bool, device=device)
         steps = []
         for t in range(self.horizon):
             action = self._act(obs, epsilon)
@@ -204,7 +216,7 @@ class DynaImagination:
             obs = nxt
             if not alive.any():
                 break
-        return self._layout(steps, first_traj_id)
+        return self._layout(steps, first_traj_id, starts)
 
     def _act(self, obs: torch.Tensor, epsilon: float) -> torch.Tensor:
         greedy = self.action_values(obs).argmax(-1)
@@ -212,10 +224,15 @@ class DynaImagination:
         explore = torch.rand(n, generator=g, device=device) < epsilon
         return torch.where(explore, torch.randint(self.num_actions, (n,), generator=g, device=device), greedy)
 
-    def _layout(self, steps, first_traj_id: int) -> TensorDict:
-        """``[rollouts, T]`` steps -> the valid ones, flat, each rollout's steps in order."""
+    def _layout(self, steps, first_traj_id: int, starts: torch.Tensor) -> TensorDict:
+        """``[rollouts, T]`` steps -> the valid ones, flat, each rollout's steps in order (none: an
+        empty batch with every key)."""
+        if not steps:  # obs, action, next obs, reward, ends, last, valid of no rollout
+            none = starts[:0]
+            flag = torch.zeros(0, dtype=torch.bool, device=none.device)
+            steps = [(none, flag.long(), none, none[:, :1], flag, flag, flag)]
         obs, action, nxt, reward, ends, last, valid = (torch.stack(x, 1) for x in zip(*steps))
-        ids = (first_traj_id + torch.arange(self.rollouts, device=obs.device)).unsqueeze(1).expand_as(valid)
+        ids = (first_traj_id + torch.arange(len(obs), device=obs.device)).unsqueeze(1).expand_as(valid)
         k = self.tensor_keys
         td = TensorDict(batch_size=valid.shape, device=obs.device)
         td.set(k.observation, obs)
@@ -243,8 +260,9 @@ class DynaImagination:
             )
         starts = self.real(data)[self.tensor_keys.observation]
         imagined = self(starts, epsilon, int(data[self.tensor_keys.traj_ids].max()) + 1)
-        rb.extend(imagined)
-        return imagined.numel()
+        if imagined.batch_size.numel():
+            rb.extend(imagined)
+        return imagined.batch_size.numel()
 
     def real(self, data: TensorDictBase) -> TensorDictBase:
         """The real transitions of ``data`` (all of them where none is marked ``imagined``)."""

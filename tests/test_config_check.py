@@ -22,6 +22,7 @@ def test_the_default_config_passes(tmp_path):
     check_config(config("learner=mlp", tmp_path=tmp_path))
     check_config(config("planner=dyna", tmp_path=tmp_path))
     check_config(config("planner=lookahead", tmp_path=tmp_path))
+    check_config(config("planner=gated", tmp_path=tmp_path))
 
 
 @pytest.mark.parametrize(
@@ -60,6 +61,10 @@ def test_the_default_config_passes(tmp_path):
         ("theory.folds=1", "theory.folds must be an integer >= 2"),
         ("planner=lookahead planner.depth=-1", "planner.depth must be an integer >= 0"),
         ("planner=dyna planner.rollouts=0", "planner.rollouts must be an integer >= 1"),
+        ("planner=gated planner.trust_error=0.05", "planner.trust_error must be a finite number > 0.05, got 0.05"),
+        ("planner=gated planner.trust_neighbours=0", "planner.trust_neighbours must be an integer >= 1"),
+        ("planner=gated planner.dyna_terminal_reward=0", "planner.dyna_terminal_reward must be a finite number > 0"),
+        ("planner=gated replay.capacity=3000", "episodes x (task.step_limit + 64 imagined)"),
         ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 20 imagined) = 60 x 70 = 4200"),
         ("+task.step_limit=0", "task: step_limit must be a positive integer"),
         ("+task.colour=red", "task: unknown navigation task arguments: ['colour']"),

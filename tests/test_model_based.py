@@ -88,3 +88,26 @@ def test_cost_per_episode_reads_each_runs_timing(study):
     dyna = costs[("local_quadratic", "dyna", 0.0)]
     assert dyna["runs"] == 8
     assert dyna["imagine"] == pytest.approx(1e3 * 2.0 / 100) and dyna["run"] == pytest.approx(1e3 * 11.0 / 100)
+
+
+GATED = {"name": "gated", "depth": 2, "rollouts": 8, "horizon": 8, "trust_error": 0.3, "full_trust_error": 0.05}
+
+
+def test_planners_driving_ebnn_and_the_gated_learner_are_their_own_methods_against_the_best_rival(study, tmp_path):
+    from recipes.studies.model_based.report import _decisions
+
+    today = tmp_path / "ebnn_planners"
+    for seed in range(4):  # EBNN + Dyna is the best rival at 8192 (reach 15 against lob's 20, Dyna's 30)
+        write_run(today / f"dl/{seed}", planner=DYNA, theory_size=8192, seed=seed, success=ramp(15))
+        for size, reach in ((5, 40), (8192, 10)):
+            write_run(today / f"g/{size}/{seed}", planner=GATED, theory_size=size, seed=seed, success=ramp(reach))
+    groups = R.group(R.load_runs([*study, today]), key=M.condition, sort=True)
+    assert {("local_quadratic", "dyna+lob", 8192, 0.0), ("local_quadratic", "gated+lob", 5, 0.0)} <= set(groups)
+    assert ("local_quadratic", "dyna", 8192, 0.0) in groups and len(groups[("local_quadratic", "dyna", 8192, 0.0)]) == 4
+    table = [r for r in M.rows(groups, window=1, reps=200) if r.noise == 0.0]
+    lines = _decisions(table, reps=200)
+    assert "gated (LOB*) − the best other" in lines[3] and "gated (LOB*) − inductive" in lines[3]
+    weak, best = (next(line for line in lines if line.startswith(f"| {t} |")) for t in (5, 8192))
+    assert "undecided (EBNN (LOB*))" in weak  # the same curve as EBNN's at theory 5: a tie with it
+    assert "better (EBNN + Dyna)" in best  # reach 10 against the best rival's 15
+    assert [M.label(m) for m in ("gated+lob", "dyna+lob", "lookahead")] == ["gated (LOB*)", "EBNN + Dyna", "lookahead"]

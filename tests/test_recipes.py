@@ -261,6 +261,30 @@ def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(t
     assert (ids[imagined] % 4 != 0).all() and (ids.diff() >= 0).all()  # 3 imagined after each real episode
 
 
+def test_a_gated_planner_trusting_nothing_is_ebnn_exactly(local_run, tmp_path, theory_dir):
+    # no step's error is below e_gate: c = 0 everywhere, the lookahead is never asked and Dyna
+    # draws nothing, so the run (random numbers included) is the plain EBNN run
+    run = tmp_path / "gated_nothing"
+    train(run, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", "planner=gated",
+          "planner.full_trust_error=0", "planner.trust_error=1e-12")  # fmt: skip
+    assert without_wall_time(metrics(run)) == without_wall_time(metrics(local_run))
+
+
+def test_a_gated_planner_imagines_from_trusted_starts_and_resumes_exactly(local_run, tmp_path, theory_dir):
+    args = ["planner=gated", "planner.rollouts=3", "planner.horizon=4", "planner.depth=1", "planner.trust_error=10",
+            "evaluation.eval_every=2", "evaluation.test_starts=20", "checkpoint_every=2",
+            "logging.rerun=false"]  # fmt: skip
+    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
+    train(whole, theory_dir, "episodes=6", *args)
+    train(resumed, theory_dir, "episodes=4", *args)
+    train(resumed, theory_dir, "episodes=6", *args, "resume=true")
+    assert without_wall_time(metrics(resumed)) == without_wall_time(metrics(whole))
+    assert without_wall_time(metrics(whole)) != without_wall_time(metrics(local_run))  # the gate did act
+    imagined = torch.load(whole / "checkpoint.pt", weights_only=False)["replay"]["dyna", "imagined"]
+    assert imagined.any() and (~imagined).any()
+    assert json.loads((whole / "timing.json").read_text())["trust"] > 0
+
+
 def run_recipe(script, *overrides):
     cmd = [sys.executable, str(ROOT / "recipes" / script), *overrides]
     return subprocess.run(cmd, env=dict(os.environ, MUJOCO_GL="disable"), cwd=ROOT, capture_output=True, text=True,

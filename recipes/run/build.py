@@ -14,6 +14,7 @@ from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
 from torchrl.envs import Compose
 from torchrl.modules import EGreedyModule
 
+from ebnn_rl.gating import GatedPolicy, TheoryTrust
 from ebnn_rl.planning import DynaImagination, LookaheadPolicy
 from ebnn_rl.refinement import TheoryRefinement
 from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer
@@ -42,7 +43,8 @@ class Components:
     egreedy: EGreedyModule
     step_limit: int
     evaluator: Evaluator  # the test (or validation) starts' success rate
-    dyna: DynaImagination | None = None  # planner=dyna
+    dyna: DynaImagination | None = None  # planner=dyna (or gated)
+    trust: TheoryTrust | None = None  # planner=gated: the theory's measured trust per state
     refinement: TheoryRefinement | None = None  # refinement=online
     held_out: object = None  # with refinement: the task's held-out transitions, to score the refined theory
 
@@ -60,14 +62,15 @@ def build(cfg: DictConfig) -> Components:
     if refinement is not None:
         held_out = collect_transitions(cfg.theory.held_out_per_action, cfg.theory.seed, stream="held_out", **task)
     learner = make_learner(cfg, env.action_spec)
-    greedy, action_values = make_greedy(cfg, learner, theory)
+    trust = make_trust(cfg, explain)
+    greedy, action_values = make_greedy(cfg, learner, theory, trust)
     policy, egreedy = make_exploration(cfg, greedy, env.action_spec)
-    dyna = make_dyna(cfg, learner, theory)
+    dyna = make_dyna(cfg, learner, theory, trust)
     return Components(
         task=task, env=env, theory=theory, explain=explain, rb=rb, learner=learner, greedy=greedy,
         action_values=action_values, policy=policy, egreedy=egreedy,
         step_limit=navigation.task_config(**task)["step_limit"], evaluator=make_evaluator(cfg, task), dyna=dyna,
-        refinement=refinement, held_out=held_out,
+        refinement=refinement, held_out=held_out, trust=trust,
     )  # fmt: skip
 
 
@@ -115,26 +118,45 @@ def make_learner(cfg: DictConfig, action_spec):
     return {"local_quadratic": LocalQuadraticLearner, "mlp": MLPLearner}[cfg.learner.name](cfg, action_spec)
 
 
-def make_greedy(cfg: DictConfig, learner, theory):
-    """The greedy policy and its action values: the learner's own, or (``planner=lookahead``) a
-    depth-``n`` search through the theory with the learner's Q at the leaves."""
-    if cfg.planner.name != "lookahead":
-        return learner.greedy, learner.action_values
-    lookahead = LookaheadPolicy(
-        theory, learner.action_values, cfg.planner.depth,
-        gamma=cfg.gamma, num_actions=NUM_ACTIONS, terminal_reward=cfg.planner.terminal_reward,
-    )  # fmt: skip
-    return lookahead, lookahead.values
-
-
-def make_dyna(cfg: DictConfig, learner, theory) -> DynaImagination | None:
-    """Dyna's imagined episodes through the theory (``planner=dyna``), else ``None``."""
-    if cfg.planner.name != "dyna":
+def make_trust(cfg: DictConfig, explain: Compose) -> TheoryTrust | None:
+    """``planner=gated``: the theory's trust per state, measured by the explainer's own E2 error
+    on the stored real steps (fitted by the episode step); else ``None``."""
+    if cfg.planner.name != "gated":
         return None
     c = cfg.planner
+    return TheoryTrust(
+        explain[0],
+        max_error=c.trust_error,
+        full_trust_error=c.full_trust_error,
+        neighbours=c.trust_neighbours,
+        feature_scale=torch.tensor(list(c.trust_scale)),
+    )
+
+
+def make_greedy(cfg: DictConfig, learner, theory, trust: TheoryTrust | None = None):
+    """The greedy policy and its action values: the learner's own, or (``planner=lookahead``) a
+    depth-``n`` search through the theory with the learner's Q at the leaves, or
+    (``planner=gated``) that search where ``trust`` says the theory holds."""
+    c = cfg.planner
+    common = dict(gamma=cfg.gamma, num_actions=NUM_ACTIONS, terminal_reward=c.get("terminal_reward"))
+    if c.name == "lookahead":
+        policy = LookaheadPolicy(theory, learner.action_values, c.depth, **common)
+    elif c.name == "gated":
+        policy = GatedPolicy(theory, learner.action_values, trust, c.depth, **common)
+    else:
+        return learner.greedy, learner.action_values
+    return policy, policy.values
+
+
+def make_dyna(cfg: DictConfig, learner, theory, trust: TheoryTrust | None = None) -> DynaImagination | None:
+    """Dyna's imagined episodes through the theory (``planner=dyna``; ``gated``: each rollout kept
+    with the trust of its start), else ``None``."""
+    c = cfg.planner
+    if c.name not in ("dyna", "gated"):
+        return None
     return DynaImagination(
         theory, learner.action_values, rollouts=c.rollouts, horizon=c.horizon, num_actions=NUM_ACTIONS,
-        terminal_reward=c.terminal_reward,
+        terminal_reward=c.terminal_reward if c.name == "dyna" else c.dyna_terminal_reward, trust=trust,
     )  # fmt: skip
 
 

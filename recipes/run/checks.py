@@ -19,6 +19,7 @@ from recipes.run.learners import LEARNERS
 from recipes.theories import theory_path
 
 SPLITS = ("test", "validation")
+PLANNERS = ("none", "dyna", "lookahead", "gated")
 
 
 class _Checker:
@@ -156,14 +157,22 @@ def _check_learner(c: _Checker) -> None:
 
 def _check_planner(c: _Checker) -> int | None:
     """The planner's settings; returns the most imagined steps per episode (``None`` if unknown)."""
-    c.choice("planner.name", ("none", "dyna", "lookahead"))
+    c.choice("planner.name", PLANNERS)
     name = c.get("planner.name")
-    if name == "lookahead":
+    if name in ("lookahead", "gated"):
         c.integer("planner.depth", 0)
         c.number("planner.terminal_reward", 0, open_low=True)
-    if name == "dyna":
+    if name == "gated":
+        c.number("planner.dyna_terminal_reward", 0, open_low=True)
+        c.integer("planner.trust_neighbours", 1)
+        c.positive_vector("planner.trust_scale", OBS_DIM)
+        c.number("planner.full_trust_error", 0)
+        full = c.get("planner.full_trust_error")
+        c.number("planner.trust_error", full if isinstance(full, int | float) else 0, open_low=True)
+    if name in ("dyna", "gated"):
         rollouts, horizon = c.integer("planner.rollouts", 1), c.integer("planner.horizon", 1)
-        c.number("planner.terminal_reward", 0, open_low=True)
+        if name == "dyna":
+            c.number("planner.terminal_reward", 0, open_low=True)
         return None if None in (rollouts, horizon) else rollouts * horizon
     return 0
 

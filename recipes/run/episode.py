@@ -29,19 +29,26 @@ def collect_episode(env, policy, step_limit: int, traj_id: int) -> TensorDictBas
     return batch
 
 
+def fit_trust(c: Components) -> None:
+    """``planner=gated``: the theory's trust measured anew on every stored real step."""
+    stored = c.rb[: len(c.rb)]
+    c.trust.fit(stored if c.dyna is None else c.dyna.real(stored))
+
+
 def train_episode(
     c: Components, episode: int, sweeps: int, seconds: Counter | None = None, targets: bool = True
 ) -> tuple[TensorDictBase, int, int]:
     """Real episode ``episode`` of the run ``c``: collect it, store it (explained as it is
     written), with ``c.refinement`` refit the theory on every real transition so far and
-    re-explain the stored ones, with ``c.dyna`` imagine episodes from the stored real states and
-    store them too, replay ``sweeps`` times, and anneal ε. Real episode ``e`` is trajectory
-    ``e (1 + R)`` and its ``R`` imagined ones follow it.
+    re-explain the stored ones, with ``c.trust`` measure the theory's trust on them, with
+    ``c.dyna`` imagine episodes from the stored real states and store them too, replay
+    ``sweeps`` times, and anneal ε. Real episode ``e`` is trajectory ``e (1 + R)`` and its
+    ``R`` imagined ones follow it.
 
     Returns ``(data, first, steps)``: all stored transitions after the replay (with their latest
     targets, unless ``targets=False`` and the learner would pay for them), the index of this
     episode's first one, and its length. ``seconds`` accumulates the time of each phase
-    (collect, explain, refine, imagine, replay) when given."""
+    (collect, explain, refine, trust, imagine, replay) when given."""
     clock = time.perf_counter()
 
     def lap(name):
@@ -62,6 +69,9 @@ def train_episode(
         c.refinement.refine(stored if dyna is None else dyna.real(stored))
         TheoryRefinement.reexplain(rb, c.explain)  # no stale explanations: all under the refined theory
         lap("refine")
+    if c.trust is not None:
+        fit_trust(c)
+        lap("trust")
     if dyna is not None:
         dyna.extend(rb, epsilon=float(c.egreedy.eps))
         lap("imagine")

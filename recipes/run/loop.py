@@ -14,7 +14,7 @@ from tqdm.auto import tqdm
 from recipes.run import files as F
 from recipes.run.build import Components, build
 from recipes.run.checks import check_config
-from recipes.run.episode import train_episode
+from recipes.run.episode import fit_trust, train_episode
 from recipes.run.learners import stored
 from recipes.run.recording import open_recording, record_episode
 
@@ -119,4 +119,6 @@ def _resume(path, cfg, c: Components) -> dict:
     c.rb.extend(saved.pop("replay"))  # explained again on write: the same explanations
     c.egreedy.load_state_dict(saved.pop("exploration"))
     F.set_rng_state(c.env, saved.pop("rng"))
+    if c.trust is not None:  # measured on the restored steps, as it was after the last episode
+        fit_trust(c)
     return saved

@@ -27,7 +27,9 @@ def main(cfg: DictConfig) -> None:
     today = R.load_finished([*cfg.sweep_dirs, *cfg.noisy_dirs])
     groups = R.group(fig4 + today, key=M.condition, sort=True)
     table = M.rows(groups, cfg.window, cfg.reps)
-    errors = {0.0: R.read_theory_errors(Path(cfg.fig3c)), float(cfg.noise): R.read_theory_errors(Path(cfg.noisy_fig3c))}
+    levels = {r.noise for r in table}  # noisy errors and planning only where there are noisy runs
+    fig3c = {0.0: Path(cfg.fig3c), float(cfg.noise): Path(cfg.noisy_fig3c)}
+    errors = {level: R.read_theory_errors(fig3c[level]) for level in sorted(levels)}
     out.mkdir(parents=True, exist_ok=True)
     M.plot(table, errors, out / "model_based.png")
     planning = _pure_planning(cfg, errors)
@@ -40,10 +42,11 @@ def main(cfg: DictConfig) -> None:
 def _pure_planning(cfg, errors) -> dict:
     starts = navigation.test_starts(cfg.test_starts, cfg.test_seed)
     kw = dict(gamma=cfg.gamma, terminal_reward=cfg.planning_terminal_reward)
-    clean = M.pure_planning(cfg.theory, sorted(errors[0.0]), {}, starts, cfg.planning_depths, **kw)
-    noisy_task = {"actuation_noise": float(cfg.noise)}
-    noisy = M.pure_planning(cfg.theory, sorted(errors[float(cfg.noise)]), noisy_task, starts, cfg.planning_depths, **kw)
-    return {0.0: clean, float(cfg.noise): noisy}
+    tasks = {0.0: {}, float(cfg.noise): {"actuation_noise": float(cfg.noise)}}
+    return {
+        level: M.pure_planning(cfg.theory, sorted(per_theory), tasks[level], starts, cfg.planning_depths, **kw)
+        for level, per_theory in errors.items()
+    }
 
 
 def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
@@ -53,8 +56,10 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
         "budget) and episodes to 80% (first evaluation whose 3-point centred average reaches 0.8, censored at",
         "the budget), IQM over seeds with rliable's stratified-bootstrap 95% intervals "
         f"({cfg.reps} repetitions). Dyna and lookahead drive the inductive learner (`weighting=none`, the same",
-        "local quadratic Q and shared settings as EBNN); EBNN (LOB*) and its uniform and inductive baselines at the",
-        "ends are the Fig. 4 runs.",
+        "local quadratic Q and shared settings as EBNN); EBNN + Dyna and EBNN + lookahead drive EBNN's (LOB*);",
+        "the gated learner (`planner=gated`, issue 27) is EBNN with the lookahead and Dyna gated by the theory's",
+        "measured trust per state. EBNN (LOB*) and its uniform and inductive baselines at the ends are the Fig. 4",
+        "runs.",
         "",
     ]
     matched, identical = provenance
@@ -74,10 +79,7 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
     lines += _cost_table(M.cost_per_episode([*cfg.sweep_dirs, *cfg.noisy_dirs]))
     lines += ["", "## The planners' settings (read from the runs)", ""]
     for (learner, m, _, _), members in sorted(groups.items(), key=str):
-        if (
-            m in ("dyna", "lookahead")
-            and (line := f"- {learner}, {M.LABELS[m]}: {M.planner_settings(members)}") not in lines
-        ):
+        if m in M.PLANNED and (line := f"- {learner}, {M.label(m)}: {M.planner_settings(members)}") not in lines:
             lines.append(line)
     for sweep in cfg.tuning_dirs:
         if Path(sweep).exists():
@@ -97,7 +99,7 @@ def _condition_table(learner, level, mine, errors) -> list[str]:
         theory = "-" if r.theory is None else str(r.theory)
         err = "-" if r.theory is None else f"{errors[r.theory]:.4f}"
         to80 = R.fmt_episodes(r.to80, r.censored80)
-        lines.append(f"| {M.LABELS[r.method]} | {theory} | {err} | {r.seeds} | {r.area} | {to80} |")
+        lines.append(f"| {M.label(r.method)} | {theory} | {err} | {r.seeds} | {r.area} | {to80} |")
     return lines
 
 
@@ -108,20 +110,28 @@ def _decisions(mine, reps) -> list[str]:
     ind = by.get(("none", None))
     pairs = [("lob", "dyna"), ("lob", "lookahead"), ("dyna", "none"), ("lookahead", "none"), ("lob", "none")]
     theories = sorted({t for (_, t) in by if t is not None})
-    head = [f"{M.LABELS[a]} − {M.LABELS[b]}" for a, b in pairs]
+    pairs += [(a, b) for a, b in (("gated+lob", "best"), ("gated+lob", "none")) if any(m == a for m, _ in by)]
+    head = [f"{M.label(a)} − {'the best other' if b == 'best' else M.label(b)}" for a, b in pairs]
     lines = ["", "Area differences (IQM of the first minus IQM of the second, joint 95% interval):", ""]
     lines += ["| theory | " + " | ".join(head) + " |", "|---|" + "---|" * len(pairs)]
     for t in theories:
         cells = []
         for a, b in pairs:
-            x, y = by.get((a, t)), by.get((b, None if b == "none" else t)) if b != "none" else ind
+            x, y = by.get((a, t)), ind if b == "none" else _best_rival(by, t) if b == "best" else by.get((b, t))
             if x is None or y is None:
                 cells.append("-")
                 continue
             e = M.difference(x, y, reps)
-            cells.append(f"{e.fmt(3)} {M.decide(e)}")
+            rival = f" ({M.label(y.method)})" if b == "best" else ""
+            cells.append(f"{e.fmt(3)} {M.decide(e)}{rival}")
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _best_rival(by: dict, theory):
+    """The condition with the highest IQM area at ``theory`` among the gated learner's rivals."""
+    rivals = [by[(m, theory)] for m in M.RIVALS if (m, theory) in by]
+    return max(rivals, key=lambda r: r.area.point) if rivals else None
 
 
 def _planning_table(planning, errors) -> list[str]:
@@ -146,7 +156,7 @@ def _cost_table(costs) -> list[str]:
     for (learner, m, level), c in sorted(costs.items()):
         cells = [f"{c.get(p, 0.0):.1f}" for p in M.PHASES]
         lines.append(
-            f"| {learner} | {M.LABELS[m]} | {level:g} | {c['runs']} | " + " | ".join(cells) + f" | {c['run']:.1f} |"
+            f"| {learner} | {M.label(m)} | {level:g} | {c['runs']} | " + " | ".join(cells) + f" | {c['run']:.1f} |"
         )
     return lines
 

@@ -9,13 +9,16 @@
 #      starts; the neural Q with each planner on the weakest and the best theory;
 #   3. noise: theories retrained on the task with actuation noise 0.2, then EBNN (LOB*, uniform),
 #      the inductive learner, Dyna and lookahead on the weakest and the best of them;
-#   4. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
+#   4. the gated learner (issue 27): its trust tuned (sweep/tune_gated.yaml, as the planners were),
+#      then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
+#      both ends; beside it EBNN (LOB*) driven by Dyna and by the lookahead alone;
+#   5. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
 # The Fig. 4 study (recipes/studies/fig4/study.sh) must have run first: its sweep is read, not rerun.
 #   bash recipes/studies/model_based/study.sh results_dir=recipes/results overwrite=true
 #   STUDY_STEPS="sweep report" bash recipes/studies/model_based/study.sh ...   # some steps only
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
-study_name=model-based default_steps="tune sweep noisy report"
+study_name=model-based default_steps="tune sweep noisy gated report"
 # shellcheck source=recipes/studies/common.sh
 source recipes/studies/common.sh
 
@@ -46,9 +49,24 @@ if step noisy; then
   train +sweep=mb_noisy_planner planner=dyna $dyna hydra.sweep.dir="$out/model_based_noisy"
   train +sweep=mb_noisy_planner planner=lookahead $look hydra.sweep.dir="$out/model_based_noisy"
 fi
+if step gated; then
+  clock "the gated learner: tuning its trust"
+  train +sweep=tune_gated hydra.sweep.dir="$out/tune_gated"
+fi
+gate=$(kept "$out/tune_gated")
+# shellcheck disable=SC2086
+if step gated; then
+  clock "kept: $gate; the gated learner and EBNN driven by each planner"
+  train +sweep=mb_gated $gate hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_gated_ends $gate hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_dyna weighting=lob $dyna hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_lookahead weighting=lob $look hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_noisy planner=gated weighting=lob seed='range(10)' $gate hydra.sweep.dir="$out/model_based_noisy"
+  train +sweep=mb_mlp planner=gated weighting=lob $gate hydra.sweep.dir="$out/model_based"
+fi
 if step report; then
   clock "report"
   python recipes/studies/model_based/report.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
-    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead]" "$@"
+    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead,$out/tune_gated]" "$@"
 fi
 clock "done"

@@ -14,22 +14,39 @@ import torch
 from recipes.outputs import pyplot, save_figure
 from recipes.studies import common as R
 
-METHODS = ("lob", "uniform", "dyna", "lookahead", "none")
+METHODS = ("lob", "uniform", "dyna", "lookahead", "dyna+lob", "lookahead+lob", "gated+lob", "none")
 LABELS = {
     "lob": "EBNN (LOB*)",
     "uniform": "EBNN (uniform)",
     "dyna": "Dyna",
     "lookahead": "lookahead",
+    "dyna+lob": "EBNN + Dyna",
+    "lookahead+lob": "EBNN + lookahead",
+    "gated+lob": "gated (LOB*)",
     "none": "inductive",
 }
-PHASES = ("collect", "explain", "imagine", "replay", "evaluate")
+PLANNED = ("dyna", "lookahead", "dyna+lob", "lookahead+lob", "gated+lob")  # methods with a planner's settings
+RIVALS = ("lob", "dyna", "lookahead", "dyna+lob", "lookahead+lob")  # what the gated learner must match at each theory
+PHASES = ("collect", "explain", "trust", "imagine", "replay", "evaluate")
 
 
 def method(run: R.Run) -> str:
-    """``dyna`` / ``lookahead`` for a planner's runs, else the weighting (``lob``, ``uniform``,
-    ``none``: the inductive learner). Runs saved before the planner group existed had none."""
+    """The weighting (``lob``, ``uniform``, ``none``: the inductive learner) for runs without a
+    planner, the planner's name for a planner driving the inductive learner (``dyna``,
+    ``lookahead``), ``<planner>+<weighting>`` for one driving EBNN (``dyna+lob``, ``gated+lob``).
+    Runs saved before the planner group existed had none."""
     planner = run.settings.get("planner", {}).get("name", "none")
-    return run.weighting if planner == "none" else planner
+    if planner == "none":
+        return run.weighting
+    return planner if run.weighting == "none" else f"{planner}+{run.weighting}"
+
+
+def label(m: str) -> str:
+    return LABELS.get(m, m)
+
+
+def order(m: str) -> int:
+    return METHODS.index(m) if m in METHODS else len(METHODS)
 
 
 def noise(run: R.Run) -> float:
@@ -64,9 +81,7 @@ class Row:
 
 def rows(groups: dict[tuple, list[R.Run]], window: int, reps: int) -> list[Row]:
     out = []
-    for cond, members in sorted(
-        groups.items(), key=lambda kv: (kv[0][0], kv[0][3], METHODS.index(kv[0][1]), kv[0][2] or 0)
-    ):
+    for cond, members in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][3], order(kv[0][1]), kv[0][2] or 0)):
         s = R.scores(members, window, interpolate=False)  # first evaluation at x, as its committed study (#25 item 6)
         area, to80 = (R.estimate(R.iqm, x, reps=reps) for x in (s.area, s.to80))
         out.append(Row(*cond, len(members), area, to80, s.censored80, s))
@@ -135,7 +150,8 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
 
     panels = sorted({(r.learner, r.noise) for r in table}, key=lambda p: (p[0] != "local_quadratic", p[1]))
     fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4.0), squeeze=False)
-    colors = {"lob": "C0", "uniform": "C9", "dyna": "C3", "lookahead": "C2"}
+    colors = {"lob": "C0", "uniform": "C9", "dyna": "C3", "lookahead": "C2", "dyna+lob": "C5", "lookahead+lob": "C8",
+              "gated+lob": "C1"}  # fmt: skip
     for ax, (learner, level) in zip(axes[0], panels):
         mine = [r for r in table if r.learner == learner and r.noise == level]
         xs = [errors[level][r.theory] for r in mine if r.theory is not None]
@@ -144,14 +160,15 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
             span = [min(xs) / 1.3, max(xs) * 1.3]
             ax.fill_between(span, ind.area.low, ind.area.high, color="0.5", alpha=0.25, lw=0)
             ax.plot(span, [ind.area.point] * 2, color="0.4", lw=2.5, label="inductive")
-        for m in ("lob", "uniform", "dyna", "lookahead"):
+        for m in (m for m in METHODS if m != "none"):
             pts = sorted((errors[level][r.theory], r.area) for r in mine if r.method == m)
             if not pts:
                 continue
             x = np.array([p[0] for p in pts])
             y = np.array([p[1].point for p in pts])
             err = np.array([[p[1].point - p[1].low for p in pts], [p[1].high - p[1].point for p in pts]])
-            ax.errorbar(x, y, yerr=err, color=colors[m], marker="o", ms=4, lw=1.4, capsize=2, label=LABELS[m])
+            lw = 2.4 if m == "gated+lob" else 1.4
+            ax.errorbar(x, y, yerr=err, color=colors[m], marker="o", ms=4, lw=lw, capsize=2, label=label(m))
             if m == "lob":  # which theory each point is
                 sizes = sorted((errors[level][r.theory], r.theory) for r in mine if r.method == m)
                 for (xi, size), yi in zip(sizes, y):

@@ -1,0 +1,195 @@
+"""LOB*-gated planning: one learner that uses the theory as far as it has been measured to hold.
+
+The planners of :mod:`ebnn_rl.planning` trust every prediction of the theory; EBNN trusts its
+slopes by LOB*. Here the same measurement, the theory's error on the agent's own real steps
+(E2's ``e_t``), gates the planners too, per state:
+
+* :class:`TheoryTrust`: ``c(s) = clamp((e_gate − ē(s)) / (e_gate − e_full), 0, 1)`` with ``ē(s)`` the mean E2
+  error of the ``k`` stored real steps nearest ``s`` (state and reward errors both: a reward head
+  that predicts 0 at the goal is wrong exactly where it matters, and ensemble variance would not
+  see it);
+* :class:`GatedPolicy`: acts on ``c(s) Q_n(s, ·) + (1 − c(s)) Q(s, ·)``, the depth-``n``
+  lookahead where the theory is trusted and the learned Q where it is not;
+* :class:`~ebnn_rl.planning.DynaImagination` with ``trust=``: each imagined rollout is kept with
+  probability ``c`` of its start state, so a theory trusted nowhere imagines nothing.
+
+LOB* stays on the slopes. With ``c = 0`` everywhere the learner is EBNN exactly; with a perfect
+theory (``c = 1``) it acts as the lookahead planner.
+"""
+
+from __future__ import annotations
+
+import torch
+from scipy.spatial import cKDTree
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from ebnn_rl import keys
+from ebnn_rl.functional import _check_finite, prediction_error
+from ebnn_rl.instance_q import periodic_coordinates
+from ebnn_rl.planning import lookahead_action_values
+
+__all__ = ["GatedPolicy", "TheoryTrust", "gated_action_values", "trust_from_errors"]
+
+
+def trust_from_errors(errors: torch.Tensor, max_error: float, full_trust_error: float = 0.0) -> torch.Tensor:
+    """The gate's trust of a state from the E2 errors of its ``k`` nearest real steps:
+
+        ē = mean_i e_i,   c = clamp((e_gate − ē) / (e_gate − e_full), 0, 1)
+
+    (``c = 1 − ē / e_gate`` for ``e_full = 0``, LOB*'s E2 form). ``errors [*B, k]``
+    (non-negative), ``e_gate = max_error`` (trusted no more), ``e_full = full_trust_error``
+    (trusted fully, ``0 <= e_full < e_gate``); returns ``c [*B, 1]``. The mean comes before the
+    clamp, so one badly predicted step among good ones still lowers the trust.
+    """
+    if not 0 <= full_trust_error < max_error < float("inf"):
+        raise ValueError(f"need 0 <= full_trust_error < max_error < inf, got {full_trust_error!r}, {max_error!r}")
+    if errors.ndim < 1 or errors.shape[-1] < 1:
+        raise ValueError(f"errors must be [*B, k] with k >= 1, got shape {tuple(errors.shape)}")
+    _check_finite(errors=errors)
+    if (errors < 0).any():
+        raise ValueError("errors must be non-negative")
+    mean = errors.mean(-1, keepdim=True)
+    return ((max_error - mean) / (max_error - full_trust_error)).clamp(0.0, 1.0)
+
+
+def gated_action_values(trust: torch.Tensor, planned: torch.Tensor, learned: torch.Tensor) -> torch.Tensor:
+    """``Q_c(s, a) = c(s) Q_n(s, a) + (1 − c(s)) Q(s, a)``: ``trust [*B, 1]`` in ``[0, 1]``,
+    ``planned`` (the lookahead's ``Q_n``) and ``learned`` ``[*B, A]``; returns ``[*B, A]``
+    (``learned`` itself where ``c = 0``, ``planned`` where ``c = 1``)."""
+    if planned.shape != learned.shape or trust.shape != (*learned.shape[:-1], 1):
+        raise ValueError(
+            f"need trust [*B, 1] and planned, learned [*B, A]; got {tuple(trust.shape)}, "
+            f"{tuple(planned.shape)}, {tuple(learned.shape)}"
+        )
+    if (trust < 0).any() or (trust > 1).any():
+        raise ValueError("trust must lie in [0, 1]")
+    return torch.where(trust == 0, learned, torch.where(trust == 1, planned, trust * planned + (1 - trust) * learned))
+
+
+class TheoryTrust:
+    """``c(s)`` (:func:`trust_from_errors`) from the theory's measured errors on real steps.
+
+    :meth:`fit` reads explained real transitions (flat ``[N]``, as the replay buffer stores them
+    after the explainer: ``observation``, the explainer's predicted observation and reward, and
+    ``("next", observation / reward)``), computes each step's E2 error with the explainer's own
+    scales and angles, and indexes the steps' states. ``trust(observation [*B, d])`` is then
+    ``[*B, 1]``: the mean error of the ``neighbours`` nearest stored states in the metric
+    ``‖wrap(x_i − x) / σ‖`` (``σ = feature_scale``, angles on the circle), against
+    ``max_error`` and ``full_trust_error``. Before any step is fitted nothing has been measured,
+    and the trust is 0.
+
+    Args:
+        explainer: the :class:`~ebnn_rl.transforms.ModelJacobianExplainer` that explained the
+            steps (its keys, ``state_scale``, ``reward_scale`` and ``angle_dims`` are used).
+        max_error: ``e_gate``, the mean error at which a state's theory is trusted no more.
+        full_trust_error: ``e_full``, the mean error at or below which it is trusted fully.
+        neighbours: ``k``.
+        feature_scale: ``σ``, a scalar or one per state entry.
+    """
+
+    def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.0, neighbours: int = 10,
+                 feature_scale=1.0):  # fmt: skip
+        trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
+        if not isinstance(neighbours, int) or neighbours < 1:
+            raise ValueError(f"neighbours must be a positive integer, got {neighbours!r}")
+        scale = torch.as_tensor(feature_scale, dtype=torch.float64)
+        if not torch.isfinite(scale).all() or (scale <= 0).any():
+            raise ValueError(f"feature_scale must be positive, got {feature_scale!r}")
+        self.explainer, self.neighbours, self.feature_scale = explainer, neighbours, scale
+        self.max_error, self.full_trust_error = float(max_error), float(full_trust_error)
+        self.errors, self._tree = torch.zeros(0, dtype=torch.float64), None
+
+    def errors_of(self, data: TensorDictBase) -> torch.Tensor:
+        """E2's error ``e [N, 1]`` of each explained transition of ``data``."""
+        k = self.explainer.tensor_keys
+        need = [k.observation, k.predicted_observation, k.predicted_reward, ("next", k.observation), ("next", k.reward)]
+        missing = [key for key in need if key not in data.keys(True)]
+        if missing:
+            raise KeyError(f"TheoryTrust needs explained transitions; missing {missing} (explain them first)")
+        return prediction_error(
+            data.get(k.predicted_observation), data.get(("next", k.observation)).to(data.get(k.predicted_observation)),
+            data.get(k.predicted_reward), data.get(("next", k.reward)).to(data.get(k.predicted_reward)),
+            state_scale=self.explainer.state_scale, reward_scale=self.explainer.reward_scale,
+            angle_dims=self.explainer.angle_dims,
+        )  # fmt: skip
+
+    def fit(self, data: TensorDictBase) -> TheoryTrust:
+        """Measures the theory on the real transitions ``data`` ``[N]`` (replacing what was fitted)."""
+        if data.batch_dims != 1:
+            raise ValueError(f"fit takes flat transitions [N], got batch size {tuple(data.batch_size)}")
+        observation = data.get(self.explainer.tensor_keys.observation)
+        errors = self.errors_of(data).reshape(-1).double()
+        self.errors, self._tree = errors, None
+        if len(errors):
+            coords, box = self._coordinates(observation)
+            self._tree = cKDTree(coords, boxsize=box)
+        return self
+
+    def _coordinates(self, observation: torch.Tensor):
+        scale = self.feature_scale.expand(observation.shape[-1])
+        coords, box = periodic_coordinates(observation, scale, self.explainer.angle_dims)
+        return coords, box if box.any() else None
+
+    def trusts_nothing(self) -> bool:
+        """Whether ``c = 0`` at every state: no step fitted, or every step's error at least ``e_gate``
+        (then every neighbourhood's mean is too)."""
+        return not len(self.errors) or bool(self.errors.min() >= self.max_error)
+
+    def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        if observation.ndim < 1:
+            raise ValueError(f"observation must be [*B, d], got shape {tuple(observation.shape)}")
+        lead = observation.shape[:-1]
+        if self._tree is None:
+            return torch.zeros(*lead, 1, dtype=observation.dtype, device=observation.device)
+        k = min(self.neighbours, len(self.errors))
+        coords = self._coordinates(observation.reshape(-1, observation.shape[-1]))[0]
+        nearest = torch.from_numpy(self._tree.query(coords, k=k)[1].reshape(len(coords), k))
+        trust = trust_from_errors(self.errors[nearest], self.max_error, self.full_trust_error)
+        return trust.reshape(*lead, 1).to(observation.dtype).to(observation.device)
+
+
+class GatedPolicy(TensorDictModuleBase):
+    """The greedy policy on :func:`gated_action_values`: the depth-``depth`` lookahead through
+    the theory (:func:`~ebnn_rl.planning.lookahead_action_values`, the learned Q at its leaves)
+    where ``trust`` says the theory holds, the learned Q where it does not. Writes
+    ``action_value [*B, A]`` and a one-hot ``action`` (``QValueModule``'s keys). The lookahead
+    is computed only for the states with ``c > 0``.
+
+    Args:
+        model: the theory, ``(observation [N, d], action index [N]) -> (next [N, d], reward [N, 1])``.
+        action_values: the learned Q, ``[N, d] -> [N, A]``.
+        trust: ``observation [N, d] -> c [N, 1]`` (a :class:`TheoryTrust`).
+        depth, gamma, num_actions, terminal_reward: the lookahead's (:class:`~ebnn_rl.planning.LookaheadPolicy`).
+    """
+
+    def __init__(self, model, action_values, trust, depth: int, *, gamma: float, num_actions: int,
+                 terminal_reward: float):  # fmt: skip
+        super().__init__()
+        if not isinstance(depth, int) or depth < 0:
+            raise ValueError(f"depth must be a non-negative integer, got {depth!r}")
+        self.model, self.action_values, self.trust = model, action_values, trust
+        self.depth, self.gamma, self.num_actions, self.terminal_reward = depth, gamma, num_actions, terminal_reward
+        self.in_keys, self.out_keys = [keys.OBSERVATION], [keys.ACTION_VALUE, keys.ACTION]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        values = self.values(tensordict.get(keys.OBSERVATION))
+        tensordict.set(keys.ACTION_VALUE, values)
+        tensordict.set(keys.ACTION, torch.nn.functional.one_hot(values.argmax(-1), self.num_actions))
+        return tensordict
+
+    @torch.no_grad()
+    def values(self, observation: torch.Tensor) -> torch.Tensor:
+        """``Q_c(s, ·)`` ``[*B, A]`` for ``observation [*B, d]``."""
+        lead, d = observation.shape[:-1], observation.shape[-1]
+        flat = observation.reshape(-1, d)
+        learned = self.action_values(flat)
+        trust = self.trust(flat).to(learned.dtype)
+        planned = learned.clone()
+        gated = (trust > 0).reshape(-1)
+        if gated.any():
+            planned[gated] = lookahead_action_values(
+                self.model, self.action_values, flat[gated], self.depth,
+                gamma=self.gamma, num_actions=self.num_actions, terminal_reward=self.terminal_reward,
+            ).to(learned.dtype)  # fmt: skip
+        return gated_action_values(trust, planned, learned).reshape(*lead, self.num_actions)

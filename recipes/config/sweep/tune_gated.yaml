@@ -1,0 +1,31 @@
+# @package _global_
+# The gated learner's tuning (issue 27): its trust's two errors, e_gate (trust_error, trusted no
+# more) x e_full (full_trust_error, trusted fully), 6 settings as EBNN's e_max, Dyna and the
+# lookahead got, on EBNN's learner (LOB*, its tuned e_max) with the lookahead's and Dyna's tuned
+# settings (planner/gated.yaml), scored like them: the mean over theories 13, 202 and 8192,
+# validation starts, tuning seeds 100-102, 60 episodes. The grid spans the mean E2 errors of the
+# real steps (20-episode probes: theory 5 0.39, 13 0.34, 202 0.19, 8192 0.10; medians 0.28 / 0.18
+# / 0.09 / 0.04).
+#   python recipes/train.py -m +sweep=tune_gated
+defaults:
+  - override /hydra/launcher: joblib
+  - override /planner: gated
+episodes: 60
+evaluation:
+  split: validation
+logging:
+  rerun: false
+progress: false
+weighting: lob
+hydra:
+  sweep:
+    dir: multirun/tune_gated
+    subdir: egate_${planner.trust_error}_efull_${planner.full_trust_error}/theory_${theory_size}/seed_${seed}
+  sweeper:
+    params:
+      planner.trust_error: 0.2,0.3,0.5
+      planner.full_trust_error: 0.05,0.15
+      theory_size: 13,202,8192
+      seed: 100,101,102
+  launcher:
+    n_jobs: 2
