@@ -22,12 +22,10 @@ from __future__ import annotations
 import torch
 from scipy.spatial import cKDTree
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from ebnn_rl import keys
 from ebnn_rl.functional import _check_finite, prediction_error
 from ebnn_rl.instance_q import periodic_coordinates
-from ebnn_rl.planning import lookahead_action_values
+from ebnn_rl.planning import LookaheadPolicy, lookahead_action_values
 
 __all__ = ["GatedPolicy", "TheoryTrust", "gated_action_values", "trust_from_errors"]
 
@@ -149,34 +147,26 @@ class TheoryTrust:
         return trust.reshape(*lead, 1).to(observation.dtype).to(observation.device)
 
 
-class GatedPolicy(TensorDictModuleBase):
+class GatedPolicy(LookaheadPolicy):
     """The greedy policy on :func:`gated_action_values`: the depth-``depth`` lookahead through
     the theory (:func:`~ebnn_rl.planning.lookahead_action_values`, the learned Q at its leaves)
     where ``trust`` says the theory holds, the learned Q where it does not. Writes
-    ``action_value [*B, A]`` and a one-hot ``action`` (``QValueModule``'s keys). The lookahead
-    is computed only for the states with ``c > 0``.
+    ``action_value [*B, A]`` and a one-hot ``action`` (``QValueModule``'s keys), as
+    :class:`~ebnn_rl.planning.LookaheadPolicy` does. The lookahead is computed only for the
+    states with ``c > 0``.
 
     Args:
         model: the theory, ``(observation [N, d], action index [N]) -> (next [N, d], reward [N, 1])``.
         action_values: the learned Q, ``[N, d] -> [N, A]``.
         trust: ``observation [N, d] -> c [N, 1]`` (a :class:`TheoryTrust`).
-        depth, gamma, num_actions, terminal_reward: the lookahead's (:class:`~ebnn_rl.planning.LookaheadPolicy`).
+        depth, gamma, num_actions, terminal_reward: the lookahead's.
     """
 
     def __init__(self, model, action_values, trust, depth: int, *, gamma: float, num_actions: int,
                  terminal_reward: float):  # fmt: skip
-        super().__init__()
-        if not isinstance(depth, int) or depth < 0:
-            raise ValueError(f"depth must be a non-negative integer, got {depth!r}")
-        self.model, self.action_values, self.trust = model, action_values, trust
-        self.depth, self.gamma, self.num_actions, self.terminal_reward = depth, gamma, num_actions, terminal_reward
-        self.in_keys, self.out_keys = [keys.OBSERVATION], [keys.ACTION_VALUE, keys.ACTION]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        values = self.values(tensordict.get(keys.OBSERVATION))
-        tensordict.set(keys.ACTION_VALUE, values)
-        tensordict.set(keys.ACTION, torch.nn.functional.one_hot(values.argmax(-1), self.num_actions))
-        return tensordict
+        super().__init__(model, action_values, depth, gamma=gamma, num_actions=num_actions,
+                         terminal_reward=terminal_reward)  # fmt: skip
+        self.trust = trust
 
     @torch.no_grad()
     def values(self, observation: torch.Tensor) -> torch.Tensor:

@@ -111,3 +111,29 @@ def test_planners_driving_ebnn_and_the_gated_learner_are_their_own_methods_again
     assert "undecided (EBNN (LOB*))" in weak  # the same curve as EBNN's at theory 5: a tie with it
     assert "better (EBNN + Dyna)" in best  # reach 10 against the best rival's 15
     assert [M.label(m) for m in ("gated+lob", "dyna+lob", "lookahead")] == ["gated (LOB*)", "EBNN + Dyna", "lookahead"]
+
+
+def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
+    import torch
+    from tensordict import TensorDict
+
+    planner = {**GATED, "trust_neighbours": 1, "trust_scale": [1.0] * 4}
+    explain = {"max_prediction_error": 4.0, "state_scale": [1.0] * 4, "reward_scale": 1.0}
+    write_run(tmp_path / "g", planner=planner, success=ramp(10))
+    cfg_path = tmp_path / "g" / ".hydra" / "config.yaml"
+    cfg_path.write_text(cfg_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
+    obs = torch.tensor([[1.0, 0.0, 1.0, 0.0], [3.0, 0.0, 1.0, 0.0], [5.0, 0.0, 1.0, 0.0]])
+    off = torch.tensor([[0.0, 0, 0, 0], [0.2, 0, 0, 0], [9.0, 0, 0, 0]])  # the last one imagined: left out
+    replay = TensorDict(
+        observation=obs, next=TensorDict(observation=obs, reward=torch.zeros(3, 1), batch_size=[3]),
+        ebnn=TensorDict(predicted_observation=obs + off, predicted_reward=torch.tensor([[0.0], [0.1], [0.0]]),
+                        batch_size=[3]),
+        dyna=TensorDict(imagined=torch.tensor([False, False, True]), batch_size=[3]), batch_size=[3],
+    )  # fmt: skip
+    torch.save({"replay": replay}, tmp_path / "g" / "checkpoint.pt")
+    (run,) = R.load_runs([tmp_path / "g"])
+    error, trust = M.trust_on_visited(run)
+    np.testing.assert_allclose(error, [0.0, 0.3], atol=1e-6)  # ‖0.2‖ + |0.1|
+    np.testing.assert_allclose(trust, [1.0, 0.0], atol=1e-6)  # (0.3 − 0.3) / (0.3 − 0.05) = 0: its own step
+    M.plot_trust([run], tmp_path / "trust.png")
+    assert (tmp_path / "trust.png").stat().st_size > 5_000

@@ -242,16 +242,22 @@ def test_lookahead_of_depth_zero_is_the_plain_recipe(local_run, tmp_path, theory
     assert without_wall_time(metrics(run)) == without_wall_time(metrics(local_run))
 
 
-def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(tmp_path, theory_dir):
-    # with the theory refined online too: it refits on the real transitions only, then imagines
-    args = ["weighting=none", "planner=dyna", "planner.rollouts=3", "planner.horizon=4", "evaluation.eval_every=2",
-            "evaluation.test_starts=20", "checkpoint_every=2", "logging.rerun=false", "refinement=online",
-            "refinement.steps=5"]  # fmt: skip
+def resumes_exactly(tmp_path, theory_dir, args) -> Path:
+    """Runs 6 episodes whole, and 4 then resumed to 6; checks both metrics agree; the whole run's directory."""
     whole, resumed = tmp_path / "whole", tmp_path / "resumed"
     train(whole, theory_dir, "episodes=6", *args)
     train(resumed, theory_dir, "episodes=4", *args)
     train(resumed, theory_dir, "episodes=6", *args, "resume=true")
     assert without_wall_time(metrics(resumed)) == without_wall_time(metrics(whole))
+    return whole
+
+
+def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(tmp_path, theory_dir):
+    # with the theory refined online too: it refits on the real transitions only, then imagines
+    args = ["weighting=none", "planner=dyna", "planner.rollouts=3", "planner.horizon=4", "evaluation.eval_every=2",
+            "evaluation.test_starts=20", "checkpoint_every=2", "logging.rerun=false", "refinement=online",
+            "refinement.steps=5"]  # fmt: skip
+    whole = resumes_exactly(tmp_path, theory_dir, args)
     saved = torch.load(whole / "checkpoint.pt", weights_only=False)
     assert saved["refinement"]["refits"] == 6  # one refit per real episode, none per imagined one
     replay = saved["replay"]
@@ -274,11 +280,7 @@ def test_a_gated_planner_imagines_from_trusted_starts_and_resumes_exactly(local_
     args = ["planner=gated", "planner.rollouts=3", "planner.horizon=4", "planner.depth=1", "planner.trust_error=10",
             "evaluation.eval_every=2", "evaluation.test_starts=20", "checkpoint_every=2",
             "logging.rerun=false"]  # fmt: skip
-    whole, resumed = tmp_path / "whole", tmp_path / "resumed"
-    train(whole, theory_dir, "episodes=6", *args)
-    train(resumed, theory_dir, "episodes=4", *args)
-    train(resumed, theory_dir, "episodes=6", *args, "resume=true")
-    assert without_wall_time(metrics(resumed)) == without_wall_time(metrics(whole))
+    whole = resumes_exactly(tmp_path, theory_dir, args)
     assert without_wall_time(metrics(whole)) != without_wall_time(metrics(local_run))  # the gate did act
     imagined = torch.load(whole / "checkpoint.pt", weights_only=False)["replay"]["dyna", "imagined"]
     assert imagined.any() and (~imagined).any()

@@ -33,6 +33,9 @@ def main(cfg: DictConfig) -> None:
     out.mkdir(parents=True, exist_ok=True)
     M.plot(table, errors, out / "model_based.png")
     planning = _pure_planning(cfg, errors)
+    gated = [r for r in today if M.method(r) == "gated+lob" and r.learner == "local_quadratic" and not M.noise(r)]
+    if gated:
+        M.plot_trust(gated, out / "model_based_trust.png")
     lines = _report(cfg, groups, table, errors, planning, M.same_runs(fig4, today))
     with atomic_write(out / "model_based.md") as f:
         f.write("\n".join(lines) + "\n")

@@ -182,3 +182,51 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
+    """A gated run's real steps (from its final checkpoint): each step's E2 error ``e_t`` (the
+    theory's true error on that transition) and the trust ``c(s_t)`` its final
+    :class:`~ebnn_rl.gating.TheoryTrust` gives that state (the step itself among its
+    ``k`` neighbours); ``([n], [n])``."""
+    from ebnn_rl.gating import TheoryTrust
+    from ebnn_rl.transforms import ModelJacobianExplainer
+    from envs.navigation import ANGLE_DIMS
+
+    replay = torch.load(Path(run.folder) / "checkpoint.pt", weights_only=False)["replay"]
+    if ("dyna", "imagined") in replay.keys(True):
+        replay = replay[~replay["dyna", "imagined"].reshape(-1)]
+    explain, planner = run.settings["explain"], run.settings["planner"]
+    scales = ModelJacobianExplainer(  # its scales, angles and keys only: the theory is never called
+        lambda *_: None, max_prediction_error=explain["max_prediction_error"],
+        state_scale=torch.tensor(explain["state_scale"]), reward_scale=explain["reward_scale"], angle_dims=ANGLE_DIMS,
+    )  # fmt: skip
+    trust = TheoryTrust(
+        scales, max_error=planner["trust_error"], full_trust_error=planner["full_trust_error"],
+        neighbours=planner["trust_neighbours"], feature_scale=torch.tensor(planner["trust_scale"]),
+    ).fit(replay)  # fmt: skip
+    return trust.errors.numpy(), trust(replay["observation"]).reshape(-1).double().numpy()
+
+
+def plot_trust(runs: list[R.Run], path: Path) -> None:
+    """Per theory (one panel each), the gated runs' visited states: the trust ``c(s_t)`` against
+    the theory's true error ``e_t`` on the step taken there, with the trust's ramp
+    (``e_full``, ``e_gate``) marked."""
+    plt = pyplot()
+
+    sizes = sorted({r.theory_size for r in runs})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(3.2 * len(sizes), 3.0), squeeze=False, sharey=True)
+    for ax, size in zip(axes[0], sizes):
+        for i, run in enumerate(r for r in runs if r.theory_size == size):
+            error, trust = trust_on_visited(run)
+            ax.scatter(np.maximum(error, 1e-4), trust, s=3, alpha=0.3, color=f"C{i % 10}", lw=0)
+        planner = runs[0].settings["planner"]
+        for x in (planner["full_trust_error"], planner["trust_error"]):
+            ax.axvline(x, color="0.3", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_title(f"theory {size}/action", fontsize=9)
+        ax.set_xlabel("true error of the step taken (E2)")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("trust c(s) of its state")
+    fig.tight_layout()
+    save_figure(fig, path)
