@@ -137,3 +137,19 @@ def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
     np.testing.assert_allclose(trust, [1.0, 0.0], atol=1e-6)  # (0.3 − 0.3) / (0.3 − 0.05) = 0: its own step
     M.plot_trust([run], tmp_path / "trust.png")
     assert (tmp_path / "trust.png").stat().st_size > 5_000
+
+
+def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_path):
+    import csv
+
+    groups = R.group(R.load_runs(list(study)), key=M.condition, sort=True)
+    M.write_curves(groups, tmp_path / "curves.csv")
+    with open(tmp_path / "curves.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == sum(len(runs) for runs in groups.values()) * len(EPISODES)
+    for (learner, m, theory, level), runs in groups.items():
+        for run in runs:
+            mine = [r for r in rows if (r["method"], r["learner"], float(r["noise"]), int(r["seed"])) == (m, learner,
+                    level, run.seed) and (theory is None or int(r["theory_size"]) == theory)]  # fmt: skip
+            success = np.array([float(r["success_rate"]) for r in mine])
+            np.testing.assert_array_equal(success, run.success)

@@ -32,6 +32,7 @@ def main(cfg: DictConfig) -> None:
     errors = {level: R.read_theory_errors(fig3c[level]) for level in sorted(levels)}
     out.mkdir(parents=True, exist_ok=True)
     M.plot(table, errors, out / "model_based.png")
+    M.write_curves(groups, out / "model_based_curves.csv")
     planning = _pure_planning(cfg, errors)
     gated = [r for r in today if M.method(r) == "gated+lob" and r.learner == "local_quadratic" and not M.noise(r)]
     if gated:

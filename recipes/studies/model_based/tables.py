@@ -5,12 +5,14 @@ pairwise decisions per theory; the pure-planning limit; cost per episode; the fi
 
 from __future__ import annotations
 
+import csv
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ebnn_rl.io import atomic_write
 from recipes.outputs import pyplot, save_figure
 from recipes.studies import common as R
 
@@ -230,3 +232,18 @@ def plot_trust(runs: list[R.Run], path: Path) -> None:
     axes[0][0].set_ylabel("trust c(s) of its state")
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def write_curves(groups: dict[tuple, list[R.Run]], path: Path) -> None:
+    """Every run's success curve, one row per evaluation: ``method, learner, noise, theory_size,
+    seed, episode, success_rate`` (``method`` as :func:`method` names it; the inductive learner's
+    ``theory_size`` is the one its run loaded and ignored), so that every area and interval of the
+    report can be recomputed without its code."""
+    rows = [(m, lrn, level, r.theory_size, r.seed, r) for (lrn, m, _, level), runs in groups.items() for r in runs]
+    rows.sort(key=lambda row: (row[1], row[2], order(row[0]), *row[3:5]))
+    with atomic_write(path, newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["method", "learner", "noise", "theory_size", "seed", "episode", "success_rate"])
+        for m, learner, level, size, seed, run in rows:
+            for e, s in zip(run.episodes, run.success):
+                writer.writerow([m, learner, level, size, seed, int(e), float(s)])
