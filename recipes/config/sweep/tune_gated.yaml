@@ -5,7 +5,8 @@
 # settings (planner/gated.yaml), scored like them: the mean over theories 13, 202 and 8192,
 # validation starts, tuning seeds 100-102, 60 episodes. The grid spans the mean E2 errors of the
 # real steps (20-episode probes: theory 5 0.39, 13 0.34, 202 0.19, 8192 0.10; medians 0.28 / 0.18
-# / 0.09 / 0.04).
+# / 0.09 / 0.04), down to gates stricter than the untuned pilot's (e_gate 0.2, e_full 0.05), which
+# trusted the 5-example theory in places and fell below EBNN there (recipes/results/gated_pilot).
 #   python recipes/train.py -m +sweep=tune_gated
 defaults:
   - override /hydra/launcher: joblib
@@ -23,8 +24,8 @@ hydra:
     subdir: egate_${planner.trust_error}_efull_${planner.full_trust_error}/theory_${theory_size}/seed_${seed}
   sweeper:
     params:
-      planner.trust_error: 0.2,0.3,0.5
-      planner.full_trust_error: 0.05,0.15
+      planner.trust_error: 0.1,0.2,0.4
+      planner.full_trust_error: 0.02,0.05
       theory_size: 13,202,8192
       seed: 100,101,102
   launcher:
