@@ -28,7 +28,9 @@ __all__ = [
     "n_step_accuracy",
     "one_step_accuracy",
     "prediction_error",
+    "state_action_explanation",
     "successor_cuts",
+    "td_lambda_action_slope_estimate",
     "td_lambda_slope_estimate",
     "td_lambda_value_estimate",
     "value_checks",
@@ -263,6 +265,43 @@ def model_explanation(model, observation: torch.Tensor, action: torch.Tensor):
     return next_obs, reward, jac, rho
 
 
+def state_action_explanation(model, observation: torch.Tensor, action: torch.Tensor):
+    """E1 for a model of real-valued actions ``M(s, a) -> (ŝ', r̂)``: ``(ŝ', r̂, Jˢ, ρˢ, Jᵃ, ρᵃ)``
+
+        ``Jˢ[..., i, j] = ∂ŝ'_i/∂s_j``, ``ρˢ[..., j] = ∂r̂/∂s_j``,
+        ``Jᵃ[..., i, k] = ∂ŝ'_i/∂a_k``, ``ρᵃ[..., k] = ∂r̂/∂a_k``,
+
+    by forward mode (``torch.func.jvp``), one pass per state and action entry for every sample
+    at once (the model must treat samples independently). No gradient flows into the model.
+
+    Shapes: ``observation`` ``[*B, d]``, ``action`` ``[*B, m]`` (floating). Returns ``[*B, d]``,
+    ``[*B, 1]``, ``[*B, d, d]``, ``[*B, d]``, ``[*B, d, m]``, ``[*B, m]``.
+    """
+    obs, act = observation.detach(), action.detach()
+    if not act.dtype.is_floating_point or act.ndim < 1 or act.shape[:-1] != obs.shape[:-1]:
+        raise ValueError(
+            f"action must be a real-valued [*B, m] batch beside observations {tuple(obs.shape)}, got "
+            f"{act.dtype} {tuple(act.shape)}"
+        )
+    act = act.to(obs.dtype)
+    zero_s, zero_a = torch.zeros_like(obs), torch.zeros_like(act)
+    with torch.no_grad():
+        state_cols = [torch.func.jvp(model, (obs, act), (_basis(obs, j), zero_a))[1] for j in range(obs.shape[-1])]
+        action_cols = [torch.func.jvp(model, (obs, act), (zero_s, _basis(act, k)))[1] for k in range(act.shape[-1])]
+        next_obs, reward = model(obs, act)
+    if next_obs.shape != obs.shape or reward.shape != (*obs.shape[:-1], 1):
+        raise ValueError(
+            f"the model must return next observations {tuple(obs.shape)} and rewards {(*obs.shape[:-1], 1)}, "
+            f"got {tuple(next_obs.shape)} and {tuple(reward.shape)}"
+        )
+
+    def columns(cols):  # [*B, d, n] and [*B, n] from n (∂ŝ', ∂r̂) tangents
+        return torch.stack([c[0] for c in cols], dim=-1), torch.cat([c[1] for c in cols], dim=-1)
+
+    (jac_s, rho_s), (jac_a, rho_a) = columns(state_cols), columns(action_cols)
+    return next_obs, reward, jac_s, rho_s, jac_a, rho_a
+
+
 def input_gradient(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(q, ∂q/∂s)`` for ``q = f(s)`` ``[*B, 1]`` at ``s = observation`` ``[*B, d]``, by forward
     mode: ``(∂q/∂s)_j = jvp(f, s, e_j)``, one pass per state entry for every sample at once
@@ -344,6 +383,66 @@ def td_lambda_slope_estimate(
     ``[*B, T, d, d]``; ``done``, ``terminated`` ``[*B, T, 1]``. Returns ``[*B, T, d]``.
     Vectorised over the batch; a reverse loop over time only.
     """
+    _check_slope_inputs(gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated)
+    return _slope_recursion(
+        gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated, time_dim
+    )
+
+
+def td_lambda_action_slope_estimate(
+    gamma: float,
+    lmbda: float,
+    next_state_value_grad: torch.Tensor,
+    reward_grad: torch.Tensor,
+    reward_action_grad: torch.Tensor,
+    model_jacobian: torch.Tensor,
+    model_action_jacobian: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+    *,
+    time_dim: int = -2,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """E5 for real-valued actions: the slopes of Eq. 1's target with respect to the state *and*
+    the action of each step, through one model ``M(s, a) -> (ŝ', r̂)`` (the paper's open question a):
+
+        ``D_{t+1} = (1 − term_t) [(1 − λ) g_{t+1} + λ ∇̂ˢ_{t+1}]``
+        ``∇̂ˢ_t = ρˢ_t + γ D_{t+1} Jˢ_t``,   ``∇̂ᵃ_t = ρᵃ_t + γ D_{t+1} Jᵃ_t``
+
+    with ``Jˢ_t = ∂M/∂s``, ``Jᵃ_t = ∂M/∂a``, ``ρˢ_t = ∂r̂/∂s``, ``ρᵃ_t = ∂r̂/∂a`` at
+    ``(s_t, a_t)`` and ``g_{t+1} = ∇V(s_{t+1})`` the *total* derivative of the bootstrap
+    ``V(s) = Q(s, π(s))``: ``g = ∂Q/∂s + (∂Q/∂a)(∂π/∂s)``, the actor's response included
+    (:func:`input_gradient` of ``s -> Q(s, π(s))`` gives it). The observed later actions are held
+    fixed, as E4's ``Q̂_{t+1}`` holds them; ``∇̂ˢ_{t+1}`` is replaced by ``g_{t+1}`` where the
+    episode is cut, as in :func:`td_lambda_slope_estimate`, whose state slopes these are. The
+    action slope ``∇̂ᵃ_t`` is the target of ``∂Q(s_t, a_t)/∂a``, the slope a deterministic
+    actor's gradient reads.
+
+    Shapes: ``next_state_value_grad``, ``reward_grad`` ``[*B, T, d]``; ``reward_action_grad``
+    ``[*B, T, m]``; ``model_jacobian`` ``[*B, T, d, d]``; ``model_action_jacobian``
+    ``[*B, T, d, m]``; ``done``, ``terminated`` ``[*B, T, 1]``. Returns ``[*B, T, d]`` and
+    ``[*B, T, m]``.
+    """
+    _check_slope_inputs(gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated)
+    d, lead = next_state_value_grad.shape[-1], tuple(next_state_value_grad.shape[:-1])
+    if reward_action_grad.ndim != len(lead) + 1 or tuple(reward_action_grad.shape[:-1]) != lead:
+        raise ValueError(
+            f"reward_action_grad must have shape [{', '.join(map(str, lead))}, m], "
+            f"got {tuple(reward_action_grad.shape)}"
+        )
+    m = reward_action_grad.shape[-1]
+    if tuple(model_action_jacobian.shape) != (*lead, d, m):
+        raise ValueError(
+            f"model_action_jacobian must have shape {(*lead, d, m)}, got {tuple(model_action_jacobian.shape)}"
+        )
+    _check_finite(reward_action_grad=reward_action_grad, model_action_jacobian=model_action_jacobian)
+    both = _slope_recursion(
+        gamma, lmbda, next_state_value_grad, torch.cat([reward_grad, reward_action_grad], -1),
+        torch.cat([model_jacobian, model_action_jacobian], -1), done, terminated, time_dim,
+    )  # fmt: skip
+    return both[..., :d], both[..., d:]
+
+
+def _check_slope_inputs(gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated) -> None:
     _check_unit_interval(gamma=gamma, lmbda=lmbda)
     _check_trailing("next_state_value_grad", next_state_value_grad, 2, tuple(next_state_value_grad.shape[-1:]))
     d = next_state_value_grad.shape[-1]
@@ -356,27 +455,34 @@ def td_lambda_slope_estimate(
         if tuple(t.shape) != (*lead, 1):
             raise ValueError(f"{name} must have shape {(*lead, 1)}, got {tuple(t.shape)}")
     _check_finite(next_state_value_grad=next_state_value_grad, reward_grad=reward_grad, model_jacobian=model_jacobian)
+
+
+def _slope_recursion(gamma, lmbda, g, rho, jac, done, terminated, time_dim):
+    """E5's recursion over inputs of which the state is the first ``d`` of ``n``: ``g [*B, T, d]``,
+    ``rho [*B, T, n]``, ``jac [*B, T, d, n]``; the carry is the state part of each step's slope."""
+    d = g.shape[-1]
     if isinstance(lmbda, int | float) and lmbda == 0:  # one step: ∇̂_t = ρ_t + γ (1 − term_t) g_{t+1} J_t
-        live = (~terminated.bool()).to(reward_grad.dtype)
-        return reward_grad + gamma * live * (next_state_value_grad.unsqueeze(-2) @ model_jacobian).squeeze(-2)
-    # time to the front, then episode by episode: [L, E, d] and [L, E, d, d], L the longest episode
+        live = (~terminated.bool()).to(rho.dtype)
+        return rho + gamma * live * (g.unsqueeze(-2) @ jac).squeeze(-2)
+    # time to the front, then episode by episode: [L, E, n] and [L, E, d, n], L the longest episode
     jac_time_dim = time_dim - 1 if time_dim < 0 else time_dim
-    if reward_grad.shape[time_dim] == 0:  # no steps: no targets
-        return torch.empty_like(reward_grad)
+    if rho.shape[time_dim] == 0:  # no steps: no targets
+        return torch.empty_like(rho)
     layout = _layout(done.movedim(time_dim, 0)[..., 0])
-    g = layout.pad(next_state_value_grad.movedim(time_dim, 0))
-    rho = layout.pad(reward_grad.movedim(time_dim, 0))
-    jac = layout.pad(model_jacobian.movedim(jac_time_dim, 0))
+    g = layout.pad(g.movedim(time_dim, 0))
+    rho = layout.pad(rho.movedim(time_dim, 0))
+    jac = layout.pad(jac.movedim(jac_time_dim, 0))
     cut = layout.pad(done.movedim(time_dim, 0)).bool() | layout.last_step  # each episode's last step is a cut
     bootstrap = g * (~layout.pad(terminated.movedim(time_dim, 0)).bool()).to(g.dtype)  # g_{t+1}; 0 after an ending
     fresh = (1 - lmbda) * bootstrap  # what needs no recursion, for every step at once
     out = []
     carry = torch.zeros_like(g[0])
     for t in reversed(range(rho.shape[0])):
-        carry = torch.where(cut[t], bootstrap[t], carry)  # ∇̂_{t+1}, or g_{t+1} at a cut
+        carry = torch.where(cut[t], bootstrap[t], carry)  # ∇̂ˢ_{t+1}, or g_{t+1} at a cut
         row = gamma * (fresh[t] + lmbda * carry)
-        carry = rho[t] + (row.unsqueeze(-2) @ jac[t]).squeeze(-2)  # row vector times J_t
-        out.append(carry)
+        slope = rho[t] + (row.unsqueeze(-2) @ jac[t]).squeeze(-2)  # row vector times J_t
+        out.append(slope)
+        carry = slope[..., :d]
     return layout.unpad(torch.stack(out[::-1])).movedim(0, time_dim)
 
 

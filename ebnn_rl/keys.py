@@ -21,6 +21,8 @@ PREDICTED_OBSERVATION = (EBNN, "predicted_observation")  # [*B, T, d]  M_{a_t}(s
 PREDICTED_REWARD = (EBNN, "predicted_reward")  # [*B, T, 1]  r̂_{a_t}(s_t)
 MODEL_JACOBIAN = (EBNN, "model_jacobian")  # [*B, T, d, d]  J_t[i, j] = ∂s'_i/∂s_j
 REWARD_GRADIENT = (EBNN, "reward_gradient")  # [*B, T, d]  ρ_t = ∂r̂/∂s
+MODEL_ACTION_JACOBIAN = (EBNN, "model_action_jacobian")  # [*B, T, d, m]  Jᵃ_t = ∂s'/∂a (real-valued actions)
+REWARD_ACTION_GRADIENT = (EBNN, "reward_action_gradient")  # [*B, T, m]  ρᵃ_t = ∂r̂/∂a (real-valued actions)
 ACCURACY = (EBNN, "accuracy")  # [*B, T, 1]  c_t (E2)
 SLOPE_WEIGHT = (EBNN, "slope_weight")  # [*B, T, 1]  C_t (E3)
 VALUE_TARGET = (EBNN, "value_target")  # [*B, T, 1]  Q̂_t (E4)

@@ -18,6 +18,7 @@ from ebnn_rl import functional as F
 from ebnn_rl import keys
 from ebnn_rl._utils import renamed_keys, require
 from ebnn_rl.models import ActionModels
+from ebnn_rl.state_action_model import StateActionModel
 
 WEIGHTINGS = ("lob", "uniform", "none")  # how slopes are trusted: LOB*, always, never (AccuracyWeighting, EBNNLoss)
 
@@ -126,7 +127,8 @@ class ModelJacobianExplainer(_KeyedTransform):
             )
         self.action_models = action_models
         if angle_dims is None:
-            angle_dims = getattr(action_models, "angle_dims", ()) if isinstance(action_models, ActionModels) else ()
+            own = isinstance(action_models, ActionModels | StateActionModel)
+            angle_dims = action_models.angle_dims if own else ()
         self.angle_dims = tuple(int(i) for i in angle_dims)
         scale = torch.as_tensor(state_scale, dtype=torch.float32)
         self.reward_scale = float(reward_scale)
@@ -144,7 +146,7 @@ class ModelJacobianExplainer(_KeyedTransform):
         self.out_keys = [k.predicted_observation, k.predicted_reward, k.model_jacobian, k.reward_gradient, k.accuracy]
 
     def _dtype(self, observation: torch.Tensor) -> torch.dtype:
-        if isinstance(self.action_models, ActionModels):
+        if isinstance(self.action_models, ActionModels | StateActionModel):
             return self.action_models.in_mean.dtype
         return observation.dtype if observation.dtype.is_floating_point else torch.get_default_dtype()
 
@@ -157,7 +159,11 @@ class ModelJacobianExplainer(_KeyedTransform):
             pred_obs, pred_rew, jac, rho = self.action_models.explain(observation, action)
         else:
             pred_obs, pred_rew, jac, rho = F.model_explanation(self.action_models, observation, action)
-        accuracy = F.one_step_accuracy(
+        accuracy = self._accuracy(pred_obs, pred_rew, next_observation, reward)
+        return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
+
+    def _accuracy(self, pred_obs, pred_rew, next_observation, reward) -> torch.Tensor:
+        return F.one_step_accuracy(
             (pred_obs, pred_rew),
             (next_observation, reward),
             self.max_prediction_error,
@@ -165,7 +171,6 @@ class ModelJacobianExplainer(_KeyedTransform):
             reward_scale=self.reward_scale,
             angle_dims=self.angle_dims,
         )
-        return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = [self._get(tensordict, key) for key in self.in_keys]
@@ -173,7 +178,7 @@ class ModelJacobianExplainer(_KeyedTransform):
         if mask is None:
             out = self.explain(*inputs)
         else:  # padded steps carry no transition: explain the valid ones, placeholders elsewhere
-            out = self._placeholders(inputs[0])
+            out = self._placeholders(*inputs[:2])
             for key, value in self.explain(*(x[mask] for x in inputs)).items():
                 out[key][mask] = value
         for key, value in out.items():
@@ -182,7 +187,7 @@ class ModelJacobianExplainer(_KeyedTransform):
 
     _call = forward  # what a Compose around it calls on trajectories and replay-buffer data
 
-    def _placeholders(self, observation: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+    def _placeholders(self, observation: torch.Tensor, action: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
         """``ŝ = s``, ``c = 0`` and zeros, for steps with no transition to explain."""
         dtype, d, lead = self._dtype(observation), observation.shape[-1], observation.shape[:-1]
         shapes = ((d,), (1,), (d, d), (d,), (1,))
@@ -196,6 +201,58 @@ class ModelJacobianExplainer(_KeyedTransform):
         "rollout instead (explainer(rollout)), or on replay-buffer writes (rb.append_transform(explainer, "
         "invert=True))"
     )
+
+
+class StateActionExplainer(ModelJacobianExplainer):
+    """E1 and E2 for real-valued actions (issue 28): :class:`ModelJacobianExplainer`'s keys, and
+    the slopes of the prediction with respect to the action, ``Jᵃ_t = ∂M/∂a (s_t, a_t)``
+    (``("ebnn", "model_action_jacobian")`` ``[*B, d, m]``) and ``ρᵃ_t = ∂r̂/∂a (s_t, a_t)``
+    (``("ebnn", "reward_action_gradient")`` ``[*B, m]``), which the action slope targets of
+    :func:`ebnn_rl.functional.td_lambda_action_slope_estimate` need. The placements are
+    :class:`ModelJacobianExplainer`'s (not inside an env).
+
+    Args:
+        action_models: a :class:`~ebnn_rl.state_action_model.StateActionModel` or any model
+            ``model(observation [*B, d], action [*B, m]) -> (next_observation, reward)``
+            (Jacobians by ``torch.func`` forward mode, :func:`ebnn_rl.functional.state_action_explanation`).
+        max_prediction_error, state_scale, reward_scale, angle_dims: as :class:`ModelJacobianExplainer`'s.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys(ModelJacobianExplainer._AcceptedKeys):
+        model_action_jacobian: NestedKey = keys.MODEL_ACTION_JACOBIAN
+        reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
+
+    def _sync_keys(self) -> None:
+        super()._sync_keys()
+        self.out_keys = [
+            *self.out_keys,
+            self.tensor_keys.model_action_jacobian,
+            self.tensor_keys.reward_action_gradient,
+        ]
+
+    def explain(self, observation, action, next_observation, reward) -> dict[NestedKey, torch.Tensor]:
+        """E1 (with the action's slopes) and E2 for a batch ``[*B]``; returns ``{out_key: tensor}``."""
+        dtype = self._dtype(observation)
+        if not action.dtype.is_floating_point:
+            raise ValueError(
+                f"StateActionExplainer explains real-valued actions, got {self.tensor_keys.action!r} of dtype "
+                f"{action.dtype} (a discrete action goes to ModelJacobianExplainer)"
+            )
+        observation, action, next_observation, reward = (
+            x.to(dtype) for x in (observation, action, next_observation, reward)
+        )
+        F._check_finite(observation=observation, action=action, next_observation=next_observation, reward=reward)
+        pred_obs, pred_rew, jac, rho, jac_a, rho_a = F.state_action_explanation(self.action_models, observation, action)
+        accuracy = self._accuracy(pred_obs, pred_rew, next_observation, reward)
+        return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy, jac_a, rho_a)))
+
+    def _placeholders(self, observation: torch.Tensor, action: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
+        out = super()._placeholders(observation, action)
+        dtype, d, m, lead = self._dtype(observation), observation.shape[-1], action.shape[-1], observation.shape[:-1]
+        out[self.tensor_keys.model_action_jacobian] = observation.new_zeros(*lead, d, m, dtype=dtype)
+        out[self.tensor_keys.reward_action_gradient] = observation.new_zeros(*lead, m, dtype=dtype)
+        return out
 
 
 class AccuracyWeighting(_KeyedTransform):

@@ -266,6 +266,10 @@ class Navigation(base.Task):
         actuation_noise: relative standard deviation of the step length and, in radians, of
             the turn (both drawn through ``self.random``).
         random: seed or ``RandomState`` for start poses and noise.
+        continuous: real-valued actions instead (issue 28): ``a = (a_turn, a_step)`` in
+            ``[−1, 1]²`` turns by ``a_turn · max(|turn_angles|)`` and moves
+            ``step_size · (a_step + 1) / 2``: the discrete actions' range of turns, any step
+            length up to theirs.
     """
 
     def __init__(
@@ -277,6 +281,7 @@ class Navigation(base.Task):
         observation_noise: float = 0.0,
         actuation_noise: float = 0.0,
         random=None,
+        continuous: bool = False,
     ):
         if not step_size > 0:
             raise ValueError(f"step_size must be positive, got {step_size!r}")
@@ -291,6 +296,7 @@ class Navigation(base.Task):
         self.turns = np.deg2rad(turn_angles)
         self.observation_noise = float(observation_noise)
         self.actuation_noise = float(actuation_noise)
+        self.continuous = bool(continuous)
         self._start_pose = None
         self._reached = False
         super().__init__(random=random)
@@ -305,7 +311,22 @@ class Navigation(base.Task):
         self._start_pose = pose
 
     def action_spec(self, physics):
+        if self.continuous:
+            return specs.BoundedArray((2,), np.float64, -1.0, 1.0, name="action")
         return specs.DiscreteArray(len(self.turns), name="action")
+
+    def turn_and_step(self, action) -> tuple[float, float]:
+        """The turn (radians) and the step length an action asks for, before any noise."""
+        if self.continuous:
+            a = np.asarray(action, dtype=np.float64).reshape(-1)
+            if a.shape != (2,) or not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0 + 1e-6):
+                raise ValueError(f"a continuous action must be two finite numbers in [-1, 1], got {a.tolist()}")
+            a = np.clip(a, -1.0, 1.0)
+            return float(a[0] * np.abs(self.turns).max()), float(self.step_size * (a[1] + 1.0) / 2.0)
+        action = int(action)
+        if not 0 <= action < len(self.turns):
+            raise ValueError(f"action must be in [0, {len(self.turns)}), got {action}")
+        return float(self.turns[action]), self.step_size
 
     def initialize_episode(self, physics):
         pose, self._start_pose = self._start_pose, None
@@ -316,11 +337,8 @@ class Navigation(base.Task):
         super().initialize_episode(physics)
 
     def before_step(self, action, physics):
-        action = int(action)
-        if not 0 <= action < len(self.turns):
-            raise ValueError(f"action must be in [0, {len(self.turns)}), got {action}")
+        turn, step = self.turn_and_step(action)
         x, y, yaw = physics.data.qpos
-        turn, step = self.turns[action], self.step_size
         if self.actuation_noise:
             turn += self.random.normal(0.0, self.actuation_noise)
             step *= 1.0 + self.random.normal(0.0, self.actuation_noise)
@@ -378,9 +396,11 @@ def reach(
     observation_noise: float = 0.0,
     actuation_noise: float = 0.0,
     random=None,
+    _continuous: bool = False,
     **arena_kwargs,
 ) -> control.Environment:
-    """The navigation task as a dm_control ``Environment`` (the only task of this domain).
+    """The navigation task as a dm_control ``Environment`` (:func:`reach_continuous` its
+    real-valued-action variant).
 
     ``arena_kwargs`` are :class:`Arena`'s fields (``size``, ``goal``, ``goal_radius``,
     ``obstacle``, ``obstacle_size``, ``agent_radius``).
@@ -399,6 +419,7 @@ def reach(
         observation_noise=observation_noise,
         actuation_noise=actuation_noise,
         random=random,
+        continuous=_continuous,
     )
     control_timestep = physics.timestep() * N_SUB_STEPS
     # Half a step short of the limit, so float rounding in dm_control's
@@ -412,6 +433,13 @@ def reach(
     )
 
 
+@SUITE.add("benchmarking")
+def reach_continuous(step_limit: int = 50, *, random=None, **kwargs) -> control.Environment:
+    """:func:`reach` with real-valued actions (``Navigation(continuous=True)``): the same arena,
+    starts, rewards and step limit; ``kwargs`` are :func:`reach`'s."""
+    return reach(step_limit, random=random, _continuous=True, **kwargs)
+
+
 def task_config(**task_kwargs) -> dict:
     """Every argument of :func:`reach` but ``random``, defaults filled in: the identity of a
     task, stored with the models trained on it and compared when they are loaded."""
@@ -419,6 +447,7 @@ def task_config(**task_kwargs) -> dict:
     params = inspect.signature(reach).parameters
     defaults = {k: p.default for k, p in params.items() if p.kind is p.KEYWORD_ONLY or k == "step_limit"}
     defaults.pop("random")
+    defaults.pop("_continuous")
     unknown = set(task_kwargs) - arena_fields - set(defaults)
     if unknown:
         raise TypeError(f"unknown navigation task arguments: {sorted(unknown)}")

@@ -36,8 +36,13 @@ class NavigationEnv(DMControlWrapper):
         return super()._reset(tensordict, **kwargs)
 
     def read_action(self, action):
-        """One-hot action tensor -> action index, refusing anything that is not one-hot."""
+        """One-hot action tensor -> action index, refusing anything that is not one-hot (a
+        continuous task's action ``[2]`` goes through as it is; the task checks its range)."""
         values = action.detach().cpu().numpy()
+        if self.task.continuous:
+            if values.shape != (2,):
+                raise ValueError(f"a continuous navigation action has shape [2], got {tuple(values.shape)}")
+            return values.astype("float64")
         n = len(self.task.turns)
         if values.shape != (n,) or not (((values == 0) | (values == 1)).all() and values.sum() == 1):
             raise ValueError(
@@ -47,14 +52,16 @@ class NavigationEnv(DMControlWrapper):
         return int(values.argmax())
 
 
-def make_env(seed: int | None = 0, device: str = "cpu", **task_kwargs) -> NavigationEnv:
-    """The TorchRL navigation env: one-hot action spec of 5, float32 ``observation`` (the
-    local view), ``reward`` and ``("next", "terminated" / "truncated" / "done")``.
+def make_env(seed: int | None = 0, device: str = "cpu", *, continuous: bool = False, **task_kwargs) -> NavigationEnv:
+    """The TorchRL navigation env: one-hot action spec of 5 (``continuous``: a bounded
+    ``[2]`` action in ``[−1, 1]``, :func:`envs.navigation.reach_continuous`), float32
+    ``observation`` (the local view), ``reward`` and ``("next", "terminated" / "truncated" / "done")``.
 
     ``seed`` seeds the training start poses (and noise, if any); ``task_kwargs`` go to
     :func:`envs.navigation.reach`.
     """
-    env = NavigationEnv(navigation.reach(**task_kwargs), device=device)
+    task = navigation.reach_continuous if continuous else navigation.reach
+    env = NavigationEnv(task(**task_kwargs), device=device)
     if seed is not None:
         env.set_seed(seed)
     return env

@@ -54,3 +54,70 @@ def collect_transitions(n_per_action: int, seed: int = 0, *, stream: str = "trai
         },
         batch_size=[n],
     )
+
+
+CONTINUOUS_TASKS = ("navigation", "point_mass")  # the real-valued-action tasks (issue 28)
+
+
+def collect_continuous_transitions(
+    n: int, seed: int = 0, *, stream: str = "train", task: str = "navigation", **task_kwargs
+) -> TensorDict:
+    """``n`` transitions of a real-valued-action task, each from an independent random state
+    with an action drawn uniformly from ``[−1, 1]²``, for training a
+    :class:`~ebnn_rl.state_action_model.StateActionModel`.
+
+    ``task="navigation"``: :func:`envs.navigation.reach_continuous` (``task_kwargs`` go to it),
+    starts uniform over the free arena outside the goal; ``task="point_mass"``: dm_control's
+    ``point_mass`` ``easy``, positions uniform in ``[−0.29, 0.29]²`` and velocities in
+    ``[−0.5, 0.5]²``, observation ``(position, velocity)`` as TorchRL's ``DMControlEnv`` gives it
+    (its two entries concatenated). Returns a flat TensorDict ``[n]``: ``observation [n, 4]``,
+    ``action [n, 2]``, ``("next", "observation" / "reward" / "terminated")``; ``stream`` as in
+    :func:`collect_transitions`.
+    """
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    if stream not in _STREAMS:
+        raise ValueError(f"stream must be one of {sorted(_STREAMS)}, got {stream!r}")
+    if task not in CONTINUOUS_TASKS:
+        raise ValueError(f"task must be one of {CONTINUOUS_TASKS}, got {task!r}")
+    random = np.random.RandomState(np.random.SeedSequence([seed, _STREAMS[stream], 28]).generate_state(1))
+    if task == "navigation":
+        env = navigation.reach_continuous(random=random, **task_kwargs)
+    else:
+        if task_kwargs:
+            raise TypeError(f"point_mass takes no task arguments, got {sorted(task_kwargs)}")
+        from dm_control import suite
+
+        env = suite.load("point_mass", "easy", task_kwargs={"random": random})
+    rows = {k: [] for k in ("observation", "action", "next_observation", "reward", "terminated")}
+    for _ in range(n):
+        if task == "navigation":
+            env.task.set_start_pose(env.task.arena.sample_start(random))
+            first = env.reset()
+        else:
+            env.reset()
+            with env.physics.reset_context():
+                env.physics.data.qpos[:] = random.uniform(-0.29, 0.29, size=2)
+                env.physics.data.qvel[:] = random.uniform(-0.5, 0.5, size=2)
+            first = env._task.get_observation(env.physics), None
+        action = random.uniform(-1.0, 1.0, size=2)
+        step = env.step(action)
+        obs = first.observation if task == "navigation" else first[0]
+        rows["observation"].append(_flat_observation(obs))
+        rows["action"].append(action)
+        rows["next_observation"].append(_flat_observation(step.observation))
+        rows["reward"].append([step.reward])
+        rows["terminated"].append([step.last() and step.discount == 0])
+    as_tensor = {k: torch.as_tensor(np.asarray(v), dtype=torch.bool if k == "terminated" else torch.float32)
+                 for k, v in rows.items()}  # fmt: skip
+    return TensorDict(
+        {"observation": as_tensor["observation"], "action": as_tensor["action"],
+         "next": {"observation": as_tensor["next_observation"], "reward": as_tensor["reward"],
+                  "terminated": as_tensor["terminated"]}},
+        batch_size=[n],
+    )  # fmt: skip
+
+
+def _flat_observation(observation) -> np.ndarray:
+    """A dm_env observation dict as one vector, its entries in order (``CatTensors``'s)."""
+    return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in observation.values()])

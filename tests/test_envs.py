@@ -304,3 +304,53 @@ def test_every_task_variant_passes_the_original_tasks_checks(name):
     assert len(np.unique(starts, axis=0)) == 100
     view = arena.local_view(starts)
     np.testing.assert_allclose(arena.pose_from_local_view(view)[:, :2], starts[:, :2], atol=1e-9)
+
+
+# ------------------------------------------------------------ real-valued actions (issue 28)
+@pytest.fixture(scope="module")
+def continuous_env():
+    return make_env(seed=0, continuous=True)
+
+
+def test_continuous_variant_and_dm_controls_point_mass_pass_check_env_specs(continuous_env):
+    from torchrl.envs import DMControlEnv
+
+    check_env_specs(continuous_env)
+    spec = continuous_env.action_spec
+    assert spec.shape == (2,) and (spec.space.low == -1).all() and (spec.space.high == 1).all()
+    point_mass = DMControlEnv("point_mass", "easy")  # dm_control's own task, the issue's other one
+    check_env_specs(point_mass)
+    assert point_mass.action_spec.shape == (2,)
+
+
+@pytest.mark.parametrize("action, turn_deg, fraction", [((0.0, 1.0), 0.0, 1.0), ((-1.0, 0.0), -90.0, 0.5),
+                                                        ((0.5, -1.0), 45.0, 0.0), ((1.0, 1.0), 90.0, 1.0)])  # fmt: skip
+def test_a_continuous_action_turns_and_steps_by_its_values(continuous_env, action, turn_deg, fraction):
+    pose = np.array([-0.6, -0.6, 0.3])
+    td = continuous_env.reset(TensorDict(start_pose=torch.tensor(pose)))
+    out = continuous_env.step(td.set("action", torch.tensor(action, dtype=torch.float64)))["next"]
+    after = continuous_env.physics.agent_pose()
+    heading = 0.3 + np.deg2rad(turn_deg)
+    np.testing.assert_allclose(
+        after[:2], pose[:2] + 0.15 * fraction * np.array([np.cos(heading), np.sin(heading)]), atol=1e-4
+    )
+    assert abs(nav.wrap_angle(after[2] - heading)) < 1e-3
+    np.testing.assert_allclose(out["observation"].numpy(), ARENA.local_view(after), atol=1e-5)
+
+
+def test_continuous_actions_match_the_discrete_ones_at_their_values():
+    # a = (turn / 90°, 1) is the discrete action of that turn: the same episode, step by step
+    discrete, continuous = make_env(seed=5), make_env(seed=5, continuous=True)
+    actions = [0, 4, 2, 3, 1, 2]
+    a = discrete.rollout(6, policy=replay([one_hot(i) for i in actions]), break_when_any_done=False)
+    values = [torch.tensor([nav.DEFAULT_TURN_ANGLES[i] / 90.0, 1.0], dtype=torch.float64) for i in actions]
+    b = continuous.rollout(6, policy=replay(values), break_when_any_done=False)
+    torch.testing.assert_close(a["next", "observation"], b["next", "observation"])
+    torch.testing.assert_close(a["next", "reward"], b["next", "reward"])
+
+
+@pytest.mark.parametrize("action", [(1.5, 0.0), (float("nan"), 0.0), (0.0, 0.0, 0.0)])
+def test_a_bad_continuous_action_is_refused(continuous_env, action):
+    td = continuous_env.reset()
+    with pytest.raises(ValueError, match="continuous"):
+        continuous_env.step(td.set("action", torch.tensor(action, dtype=torch.float64)))

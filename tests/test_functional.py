@@ -410,3 +410,136 @@ def test_input_gradient_equals_reverse_mode_and_trains_alike():
     backward = torch.autograd.grad(want.square().sum(), params)
     for a, b in zip(forward, backward):
         torch.testing.assert_close(a, b)
+
+
+# ------------------------------------------------- real-valued actions (issue 28): E5 with ∂/∂a
+# A two-step episode, d = m = 1: s' = 2s + a, r = s + 3a (Jˢ = 2, Jᵃ = 1, ρˢ = 1, ρᵃ = 3),
+# g_1 = 1, g_2 = 2, γ = λ = 0.5; worked by hand from the docstring's equations.
+@pytest.mark.parametrize(
+    "terminal, state_slopes, action_slopes", [(True, [2.0, 1.0], [3.5, 3.0]), (False, [3.0, 3.0], [4.0, 4.0])]
+)
+def test_action_slopes_golden_two_step_episode(terminal, state_slopes, action_slopes):
+    g, ones = torch.tensor([[1.0], [2.0]]), torch.ones(2, 1)
+    done = torch.tensor([[False], [True]])
+    terminated = done if terminal else torch.zeros_like(done)
+    state, action = F.td_lambda_action_slope_estimate(
+        0.5, 0.5, g, ones, 3 * ones, 2 * ones.unsqueeze(-1), ones.unsqueeze(-1), done, terminated
+    )
+    torch.testing.assert_close(state, torch.tensor(state_slopes).unsqueeze(-1))
+    torch.testing.assert_close(action, torch.tensor(action_slopes).unsqueeze(-1))
+
+
+def test_a_linear_system_gives_the_analytic_slopes():
+    # s' = A s + B a, r = w·s + u·a, Q(s, a) = p·s + q·a, π(s) = K s: V(s) = (p + Kᵀq)·s, so
+    # g = p + Kᵀq and the one-step targets are w + γ g A and u + γ g B, at every state.
+    torch.manual_seed(0)
+    d, m, gamma = 3, 2, 0.9
+    A, Bm, w, u = torch.randn(d, d), torch.randn(d, m), torch.randn(d), torch.randn(m)
+    p, q, K = torch.randn(d), torch.randn(m), torch.randn(m, d)
+
+    def model(s, a):
+        return s @ A.T + a @ Bm.T, (s @ w + a @ u).unsqueeze(-1)
+
+    s, a = torch.randn(5, d), torch.randn(5, m)
+    nxt, _, jac_s, rho_s, jac_a, rho_a = F.state_action_explanation(model, s, a)
+    _, g = F.input_gradient(lambda x: (x @ p + (x @ K.T) @ q).unsqueeze(-1), nxt)
+    torch.testing.assert_close(g, (p + K.T @ q).expand(5, d))
+    done = torch.ones(5, 1, dtype=torch.bool)  # five one-step episodes, each cut
+    state, action = F.td_lambda_action_slope_estimate(
+        gamma, 0.0, g, rho_s, rho_a, jac_s, jac_a, done, torch.zeros_like(done)
+    )
+    torch.testing.assert_close(state, (w + gamma * (p + K.T @ q) @ A).expand(5, d))
+    torch.testing.assert_close(action, (u + gamma * (p + K.T @ q) @ Bm).expand(5, m))
+
+
+def _continuous_world(seed=0, d=3, m=2):
+    """A random nonlinear simulator M(s, a), critic Q(s, a) and actor π(s), in float64."""
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Linear(d + m, 8), torch.nn.Tanh(), torch.nn.Linear(8, d + 1)).double()
+    critic = torch.nn.Sequential(torch.nn.Linear(d + m, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1)).double()
+    actor = torch.nn.Sequential(torch.nn.Linear(d, 8), torch.nn.Tanh(), torch.nn.Linear(8, m), torch.nn.Tanh()).double()
+
+    def model(s, a):
+        out = net(torch.cat([s, a], -1))
+        return s + 0.3 * out[..., :d], out[..., d:]
+
+    def q(s, a):
+        return critic(torch.cat([s, a], -1))
+
+    return model, q, actor
+
+
+@pytest.mark.parametrize("lmbda", [0.0, 0.4, 1.0])
+@pytest.mark.parametrize("terminal", [True, False])
+def test_action_slopes_equal_autograd_through_the_simulator(lmbda, terminal):
+    # Q̂_t as a function of (s_t, a_t): the simulator from there with the observed later actions
+    # held fixed, bootstrapped by V(s) = Q(s, π(s)) (the actor responding to the state).
+    model, q, actor = _continuous_world()
+    gamma, T = 0.8, 4
+    actions = torch.rand(T, 2, dtype=torch.float64) * 2 - 1
+    states = [torch.tensor([0.2, -0.5, 0.4], dtype=torch.float64)]
+    with torch.no_grad():
+        for t in range(T):
+            states.append(model(states[-1], actions[t])[0])
+    obs = torch.stack(states[:-1])
+
+    def value(s):
+        return q(s, actor(s))
+
+    _, _, jac_s, rho_s, jac_a, rho_a = F.state_action_explanation(model, obs, actions)
+    _, g = F.input_gradient(value, torch.stack(states[1:]))
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    terminated = done if terminal else torch.zeros_like(done)
+    state, action = F.td_lambda_action_slope_estimate(gamma, lmbda, g, rho_s, rho_a, jac_s, jac_a, done, terminated)
+
+    def target(s, a, t):  # E4 unrolled from step t
+        rewards, values, state_t = [], [], s
+        for k in range(t, T):
+            state_t, r = model(state_t, a if k == t else actions[k])
+            rewards.append(r.squeeze(-1))
+            values.append(value(state_t).squeeze(-1))
+        out = rewards[-1] if terminal else rewards[-1] + gamma * values[-1]
+        for k in reversed(range(len(rewards) - 1)):
+            out = rewards[k] + gamma * ((1 - lmbda) * values[k] + lmbda * out)
+        return out
+
+    for t in range(T):
+        ds, da = torch.func.grad(target, argnums=(0, 1))(obs[t], actions[t], t)
+        torch.testing.assert_close(state[t], ds)
+        torch.testing.assert_close(action[t], da)
+
+
+def test_action_slopes_state_part_is_e5():
+    g, rho, jac, done = golden_inputs()
+    for lmbda in (0.0, 0.5, 1.0):
+        state, action = F.td_lambda_action_slope_estimate(
+            GAMMA, lmbda, g, rho, torch.ones(3, 2), jac, torch.ones(3, 2, 2), done, done
+        )
+        torch.testing.assert_close(state, F.td_lambda_slope_estimate(GAMMA, lmbda, g, rho, jac, done, done))
+        assert action.shape == (3, 2)
+
+
+def test_state_action_explanation_matches_torch_func_per_sample():
+    model, _, _ = _continuous_world(seed=3)
+    s, a = torch.randn(6, 3, dtype=torch.float64), torch.rand(6, 2, dtype=torch.float64)
+    nxt, _, jac_s, rho_s, jac_a, rho_a = F.state_action_explanation(model, s, a)
+    for i in range(6):
+        (js, ja), (rs, ra) = (
+            torch.func.jacrev(lambda x, y, o=o: model(x, y)[o], argnums=(0, 1))(s[i], a[i]) for o in (0, 1)
+        )
+        torch.testing.assert_close(jac_s[i], js)
+        torch.testing.assert_close(jac_a[i], ja)
+        torch.testing.assert_close(rho_s[i], rs[0])
+        torch.testing.assert_close(rho_a[i], ra[0])
+    torch.testing.assert_close(nxt, model(s, a)[0].detach())
+
+
+def test_action_slope_bad_input_names_the_argument():
+    g, rho, jac, done = golden_inputs()
+    with pytest.raises(ValueError, match="model_action_jacobian"):
+        F.td_lambda_action_slope_estimate(GAMMA, LMBDA, g, rho, torch.ones(3, 2), jac, torch.ones(3, 2, 3), done, done)
+    with pytest.raises(ValueError, match="reward_action_grad"):
+        F.td_lambda_action_slope_estimate(GAMMA, LMBDA, g, rho, torch.ones(2, 2), jac, torch.ones(3, 2, 2), done, done)
+    with pytest.raises(ValueError, match="action must be a real-valued"):
+        F.state_action_explanation(lambda s, a: (s, s[..., :1]), torch.ones(3, 2), torch.ones(3, dtype=torch.long))

@@ -314,6 +314,33 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
     assert len(success.read_text().splitlines()) == 2  # evaluated at 300 frames and at the end
 
 
+@pytest.mark.parametrize(
+    "overrides, name",
+    [
+        (["ebnn.enabled=false"], "TD3 on navigation"),  # TorchRL's own TD3, the same loop
+        ([], "EBNN-TD3 on navigation"),
+        (["env.name=point_mass", "env.max_episode_steps=100", "ebnn.action_slope_coef=0"], "EBNN-TD3 on point_mass"),
+        (["ebnn.enabled=false", "dyna.enabled=true", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
+        (["ebnn.enabled=false", "mage.enabled=true"], "MAGE-TD3 on navigation"),
+    ],
+)
+def test_torchrl_td3_recipe_runs_with_ebnn_swapped_in(tmp_path, overrides, name):
+    out = run_recipe(
+        "td3_ebnn.py", f"hydra.run.dir={tmp_path}", f"ebnn.theory_dir={tmp_path / 'theories'}", "ebnn.theory_size=64",
+        "ebnn.theory_steps=20", "collector.total_frames=400", "collector.init_random_frames=200",
+        "collector.frames_per_batch=100", "optim.utd_ratio=0.05", "optim.batch_size=32", "logger.eval_iter=200",
+        "logger.eval_episodes=2", *overrides,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"{name}: score" in out.stdout and "after 400 frames" in out.stdout
+    (score,) = tmp_path.glob("*/scalars/eval/score.csv")  # TorchRL's CSV logger
+    assert len(score.read_text().splitlines()) == 2  # at 200 and 400 frames
+    if name.split("-")[0] in ("EBNN", "Dyna", "MAGE"):
+        assert len(list((tmp_path / "theories").glob("*.pt"))) == 1  # trained once, kept for the next run
+    if "EBNN" in name:
+        assert list(tmp_path.glob("*/scalars/train/slope_error.csv")), "the slope term ran"
+
+
 def test_pretraining_a_few_theories_does_not_replace_the_committed_fig3c(tmp_path, theory_dir):
     (tmp_path / "fig3c.csv").write_text("examples_per_action\n5\n13\n")
     args = [f"theory.dir={theory_dir}", *THEORY[:3], "theory.sizes=[80]", f"results_dir={tmp_path}", "progress=false",
@@ -355,3 +382,22 @@ def test_a_killed_sweep_resumes_with_the_same_command(tmp_path, theory_dir):
     assert (killed / "0" / "timing.json").read_bytes() == first  # the finished run was skipped
     for job in ("0", "1"):
         assert without_wall_time(metrics(killed / job)) == without_wall_time(metrics(whole / job))
+
+
+def test_dyna_td3_imagines_until_a_terminal_reward_or_the_horizon():
+    from tensordict import TensorDict
+
+    from recipes.td3_ebnn import imagine
+
+    def theory(obs, action):  # moves by the action; reward 1 once the first entry passes 1
+        nxt = obs + torch.nn.functional.pad(action, (0, obs.shape[-1] - action.shape[-1]))
+        return nxt, (nxt[:, :1] > 1).float()
+
+    def policy(td):
+        return td.set("action", torch.full((len(td), 2), 0.4))
+
+    start = torch.tensor([[0.0, 0.0], [0.5, 0.0]])  # the second reaches 1.3 at its 2nd step, the first 1.2 at its 3rd
+    out = imagine(theory, policy, start, horizon=4, terminal_reward=0.5)
+    assert isinstance(out, TensorDict) and len(out) == 5  # 3 steps + 2 steps, none after an ending
+    assert out["next", "terminated"].sum() == 2 and out["next", "done"].sum() == 2
+    torch.testing.assert_close(out["next", "reward"].sum(), torch.tensor(2.0))

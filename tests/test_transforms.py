@@ -247,3 +247,34 @@ def test_explainer_state_dict_round_trip(theory, episodes):
         torch.testing.assert_close(other(episodes.clone())[key], explainer(theory)(episodes.clone())[key])
     with pytest.raises(KeyError, match="no keys"):
         explainer(theory).set_keys(no_such_key=("ebnn", "x"))
+
+
+# --------------------------------------------------------- real-valued actions (issue 28)
+def test_state_action_explainer_on_a_padded_continuous_rollout():
+    from ebnn_rl.state_action_model import StateActionModel
+    from ebnn_rl.transforms import StateActionExplainer
+
+    torch.manual_seed(0)
+    model = StateActionModel(4, 2, hidden=8, angle_dims=(1, 3))
+    collector = Collector(lambda: make_env(seed=2, continuous=True), None, frames_per_batch=60, total_frames=60,
+                          split_trajs=True)  # fmt: skip  # [trajectories, T], padded, masked
+    batch = next(iter(collector))
+    collector.shutdown()
+    mask = batch[keys.COLLECTOR_MASK]
+    assert not mask.all(), "the test needs padded steps"
+    explain = StateActionExplainer(model, max_prediction_error=0.5)
+    assert explain.angle_dims == (1, 3)  # the model's own
+    td = explain(batch.clone())
+    valid = batch[mask]
+    obs, act = valid["observation"], valid["action"].float()
+    want = F.state_action_explanation(model, obs, act)
+    for key, value in zip((*keys.EXPLANATION[:4], keys.MODEL_ACTION_JACOBIAN, keys.REWARD_ACTION_GRADIENT),
+                          (*want[:4], want[4], want[5])):  # fmt: skip
+        torch.testing.assert_close(td[key][mask], value)
+        assert td[key][~mask].abs().sum() == 0 or key == keys.PREDICTED_OBSERVATION
+    acc = F.one_step_accuracy((want[0], want[1]), (valid["next", "observation"], valid["next", "reward"]), 0.5,
+                              angle_dims=(1, 3))  # fmt: skip
+    torch.testing.assert_close(td[keys.ACCURACY][mask], acc)
+    assert (td[keys.ACCURACY][~mask] == 0).all()
+    with pytest.raises(ValueError, match="real-valued"):
+        explain(batch.clone().set("action", batch["action"].long()))

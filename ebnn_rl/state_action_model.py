@@ -1,0 +1,185 @@
+"""A domain theory over real-valued actions: one network ``M(s, a) -> (s', r)`` (issue 28).
+
+The discrete theory (:class:`~ebnn_rl.models.ActionModels`) is one network per action; a
+continuous action cannot index networks, so here the action is an input beside the (encoded)
+state. Everything else is as there: ``tanh`` layers, increments ``s' = s + Δ(s, a)`` with
+bearings entering as ``(cos θ, sin θ)`` and leaving wrapped, normalisation buffers set from the
+training data, a Gaussian weight prior that shrinks as ``1/n`` (MAP), a fixed Adam budget with a
+cosine schedule. Its explanation (E1 with the action's slopes, ``Jᵃ = ∂ŝ'/∂a``, ``ρᵃ = ∂r̂/∂a``)
+is :func:`ebnn_rl.functional.state_action_explanation` by forward mode.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from ebnn_rl import functional as F
+from ebnn_rl.functional import check_angle_dims, wrap_angle
+from ebnn_rl.io import atomic_write
+from ebnn_rl.models import _STD_FLOOR, _encode_angles, _progress, _unpack
+
+__all__ = ["StateActionModel"]
+
+_FORMAT, _FORMAT_VERSION = "ebnn_rl.StateActionModel", 1
+
+
+class StateActionModel(nn.Module):
+    """``M(s, a) -> (ŝ', r̂)`` for ``s [*B, d]`` and real-valued ``a [*B, m]``.
+
+    Args:
+        obs_dim: ``d``.
+        action_dim: ``m``.
+        hidden: hidden units per ``tanh`` layer (an int for one layer).
+        angle_dims: state entries that are angles in (−π, π].
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: int | Sequence[int] = 32, angle_dims=()):
+        super().__init__()
+        hidden = (hidden,) if isinstance(hidden, int) else tuple(int(h) for h in hidden)
+        if obs_dim <= 0 or action_dim <= 0 or not hidden or min(hidden) <= 0:
+            raise ValueError(f"obs_dim, action_dim and hidden must be positive, got {obs_dim}, {action_dim}, {hidden}")
+        self.angle_dims = check_angle_dims(angle_dims, obs_dim)
+        self.obs_dim, self.action_dim, self.hidden = obs_dim, action_dim, hidden
+        in_dim = obs_dim + len(self.angle_dims) + action_dim
+        sizes = (in_dim, *hidden, obs_dim + 1)
+        layers = []
+        for i, o in itertools.pairwise(sizes):
+            layers += [nn.Linear(i, o), nn.Tanh()]
+        self.net = nn.Sequential(*layers[:-1])
+        self.register_buffer("in_mean", torch.zeros(in_dim))
+        self.register_buffer("in_std", torch.ones(in_dim))
+        self.register_buffer("out_mean", torch.zeros(obs_dim + 1))
+        self.register_buffer("out_std", torch.ones(obs_dim + 1))
+        mask = torch.zeros(obs_dim, dtype=torch.bool)
+        mask[list(self.angle_dims)] = True
+        self.register_buffer("angle_mask", mask, persistent=False)
+        self.metadata: dict = {}
+        self.reset_parameters()
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):  # Glorot-uniform, zero biases
+                bound = math.sqrt(6.0 / (layer.in_features + layer.out_features))
+                with torch.no_grad():
+                    layer.weight.uniform_(-bound, bound, generator=generator)
+                    layer.bias.zero_()
+
+    def _inputs(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        if observation.shape[-1:] != (self.obs_dim,) or action.shape != (*observation.shape[:-1], self.action_dim):
+            raise ValueError(
+                f"need observation [*B, {self.obs_dim}] and action [*B, {self.action_dim}], got "
+                f"{tuple(observation.shape)} and {tuple(action.shape)}"
+            )
+        if not action.dtype.is_floating_point:
+            raise ValueError(f"action must be real-valued, got dtype {action.dtype}")
+        x = torch.cat([_encode_angles(observation, self.angle_mask, self.angle_dims), action.to(observation)], -1)
+        return (x - self.in_mean) / self.in_std
+
+    def forward(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(ŝ' [*B, d], r̂ [*B, 1])``."""
+        out = self.net(self._inputs(observation, action)) * self.out_std + self.out_mean
+        nxt = observation + out[..., :-1]
+        nxt = torch.where(self.angle_mask, wrap_angle(nxt), nxt) if self.angle_dims else nxt
+        return nxt, out[..., -1:]
+
+    def explain(self, observation: torch.Tensor, action: torch.Tensor):
+        """E1: ``(ŝ', r̂, Jˢ, ρˢ, Jᵃ, ρᵃ)`` (:func:`ebnn_rl.functional.state_action_explanation`)."""
+        return F.state_action_explanation(self, observation, action)
+
+    def increments(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
+        """Regression targets ``s' − s``, angle entries wrapped to (−π, π]."""
+        delta = next_observation - observation
+        return torch.where(self.angle_mask, wrap_angle(delta), delta) if self.angle_dims else delta
+
+    def fit(
+        self, transitions: TensorDictBase, *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-2,
+        prior: float = 1.0, seed: int = 0, progress: bool = False,
+    ) -> StateActionModel:  # fmt: skip
+        """Regression on ``transitions`` (``observation``, ``action [N, m]``, ``("next",
+        "observation" / "reward")``): Adam, cosine schedule, ``steps`` minibatches of
+        ``batch_size`` (all when fewer), loss the normalised squared error plus
+        ``prior / n · ‖W‖²``. Fresh weights and normalisation; seeded."""
+        if steps <= 0 or batch_size <= 0 or lr <= 0 or not prior >= 0:
+            raise ValueError(
+                f"steps, batch_size, lr must be positive and prior >= 0, got {steps}, {batch_size}, {lr}, {prior}"
+            )
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
+        if act.shape != (len(obs), self.action_dim) or not act.dtype.is_floating_point:
+            raise ValueError(
+                f"transitions['action'] must be real-valued [N, {self.action_dim}], got {tuple(act.shape)}"
+            )
+        if len(obs) < 2:
+            raise ValueError(f"fit needs at least 2 transitions, got {len(obs)}")
+        generator = torch.Generator().manual_seed(seed)
+        self.reset_parameters(generator)
+        x = torch.cat([_encode_angles(obs, self.angle_mask, self.angle_dims), act.to(obs)], -1)
+        y = torch.cat([self.increments(obs, nxt), rew], -1)
+        spread = (x.std(0, correction=0).clamp_min(_STD_FLOOR), y.std(0, correction=0).clamp_min(_STD_FLOOR))
+        stats = (x.mean(0), spread[0], y.mean(0), spread[1])
+        for buffer, data in zip((self.in_mean, self.in_std, self.out_mean, self.out_std), stats):
+            buffer.copy_(data)
+        target = (y - self.out_mean) / self.out_std
+        penalty = prior / len(obs)
+        opt = torch.optim.Adam(self.parameters(), lr=lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+        bar = _progress(steps, progress)
+        for _ in range(steps):
+            rows = torch.randint(len(obs), (batch_size,), generator=generator) if len(obs) > batch_size else slice(None)
+            out = self.net(self._inputs(obs[rows], act[rows]))
+            weights = sum(p.pow(2).sum() for n, p in self.net.named_parameters() if n.endswith("weight"))
+            loss = (out - target[rows]).pow(2).mean() + penalty * weights
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            bar.update()
+        bar.close()
+        self.metadata["examples"] = len(obs)
+        return self
+
+    @torch.no_grad()
+    def evaluate(self, transitions: TensorDictBase) -> dict[str, float]:
+        """Held-out squared errors: ``state`` (mean over entries, angles wrapped) and ``reward``."""
+        obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
+        pred_obs, pred_rew = self(obs, act.reshape(len(obs), self.action_dim))
+        return {
+            "state": self.increments(nxt, pred_obs).pow(2).mean().item(),
+            "reward": (pred_rew - rew).pow(2).mean().item(),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Weights, config and metadata to ``path``, atomically."""
+        config = {"obs_dim": self.obs_dim, "action_dim": self.action_dim, "hidden": list(self.hidden),
+                  "angle_dims": list(self.angle_dims)}  # fmt: skip
+        payload = {"format": _FORMAT, "version": _FORMAT_VERSION, "config": config, "metadata": self.metadata,
+                   "state_dict": self.state_dict()}  # fmt: skip
+        with atomic_write(path, "wb") as f:
+            torch.save(payload, f)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> StateActionModel:
+        """Loads a file written by :meth:`save`; ``ValueError`` for an unreadable or foreign one."""
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no state-action model file at {path}")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:
+            raise ValueError(f"{path} is not a readable StateActionModel file (corrupt or truncated?): {err}") from None
+        if (
+            not isinstance(payload, dict)
+            or payload.get("format") != _FORMAT
+            or payload.get("version") != _FORMAT_VERSION
+        ):
+            raise ValueError(f"{path} is not a StateActionModel file of version {_FORMAT_VERSION}")
+        model = cls(**payload["config"])
+        model.load_state_dict(payload["state_dict"])
+        model.metadata = dict(payload.get("metadata", {}))
+        return model

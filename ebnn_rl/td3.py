@@ -1,0 +1,237 @@
+"""EBNN for real-valued actions: TorchRL's TD3 loss with LOB*-weighted Tangent Prop (issue 28).
+
+The critic ``Q(s, a)`` fits TD3's value target and, where the theory explained the step, the
+slopes of that target through the model with respect to the state *and* the action
+(:func:`ebnn_rl.functional.td_lambda_action_slope_estimate` with ``λ = 0``, TD3's one-step
+target); the actor is TD3's, whose gradient ``∂Q/∂a · ∂π/∂s`` reads the action slope the critic
+was taught. A user's TD3 recipe swaps one class: ``TD3Loss(...)`` becomes
+``EBNNTD3Loss(..., slope_coef=β)``, with the explainer and the weighting on the replay buffer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.objectives import TD3Loss
+from torchrl.objectives.value import TD0Estimator
+
+from ebnn_rl import functional as F
+from ebnn_rl import keys
+
+__all__ = ["EBNNTD3Loss", "MAGELoss"]
+
+
+class EBNNTD3Loss(TD3Loss):
+    """TD3's loss (``torchrl.objectives.TD3Loss``, every argument its own) plus E6's slope term on
+    each of the twin critics ``Q_i``:
+
+        ``L_slope = mean_t Σ_i C_t (β_s ‖∂Q_i/∂s − ∇̂ˢ_t‖² + β_a ‖∂Q_i/∂a − ∇̂ᵃ_t‖²)`` at ``(s_t, a_t)``,
+
+        ``∇̂ˢ_t = ρˢ_t + γ (1 − term_t) g_{t+1} Jˢ_t``,  ``∇̂ᵃ_t = ρᵃ_t + γ (1 − term_t) g_{t+1} Jᵃ_t``,
+
+    ``g_{t+1} = ∇_s min_i Q'_i(s, clamp(π'(s)))`` at ``s_{t+1}``, the total derivative of TD3's
+    bootstrap through the target actor (its target-policy noise left out: a constant offset in the
+    value target, not a function of the state). ``C_t`` is ``("ebnn", "slope_weight")`` (LOB*,
+    :class:`~ebnn_rl.transforms.AccuracyWeighting`), the Jacobians the
+    :class:`~ebnn_rl.transforms.StateActionExplainer`'s. The term is added to :meth:`value_loss`
+    (TorchRL's TD3 recipe calls it directly) and reported as ``slope_error`` /
+    ``action_slope_error`` (unweighted mean squared slope errors) and ``slope_weight`` (mean
+    ``C_t``). Gradients reach the critics' parameters only: the targets are constants.
+
+    Args:
+        actor_network, qvalue_network: as ``TD3Loss``'s; the critic reads ``observation`` and
+            ``action`` (``set_keys`` renames them) and must be differentiable in both.
+        slope_coef: ``β_s``.
+        action_slope_coef: ``β_a`` (default ``β_s``; ``0`` fits the state slopes only, the ablation).
+        **td3_kwargs: ``TD3Loss``'s (``action_spec`` or ``bounds``, ``num_qvalue_nets``,
+            ``policy_noise``, ...). The value estimator must be TD(0), TD3's default.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys(TD3Loss._AcceptedKeys):
+        observation: NestedKey = keys.OBSERVATION
+        model_jacobian: NestedKey = keys.MODEL_JACOBIAN
+        reward_gradient: NestedKey = keys.REWARD_GRADIENT
+        model_action_jacobian: NestedKey = keys.MODEL_ACTION_JACOBIAN
+        reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
+        slope_weight: NestedKey = keys.SLOPE_WEIGHT
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network, qvalue_network, *, slope_coef: float = 1.0,
+                 action_slope_coef: float | None = None, **td3_kwargs):  # fmt: skip
+        super().__init__(actor_network, qvalue_network, **td3_kwargs)
+        action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
+        for name, value in (("slope_coef", slope_coef), ("action_slope_coef", action_slope_coef)):
+            if not 0 <= value < float("inf"):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        self.slope_coef, self.action_slope_coef = float(slope_coef), float(action_slope_coef)
+
+    def _set_in_keys(self):
+        super()._set_in_keys()
+        k = self.tensor_keys
+        extra = [k.model_jacobian, k.reward_gradient, k.model_action_jacobian, k.reward_action_gradient, k.slope_weight]
+        self._in_keys = list({*self._in_keys, *extra})
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """TD3's critic loss plus :meth:`slope_loss`."""
+        loss, metadata = super().value_loss(tensordict)
+        slope, info = self.slope_loss(tensordict)
+        metadata.update(info)
+        return loss + slope, metadata
+
+    def slope_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``L_slope`` (a scalar) and its diagnostics."""
+        k = self.tensor_keys
+        need = (k.model_jacobian, k.reward_gradient, k.model_action_jacobian, k.reward_action_gradient, k.slope_weight)
+        missing = [key for key in need if key not in tensordict.keys(True)]
+        if missing:
+            raise KeyError(
+                f"EBNNTD3Loss needs explained, weighted transitions; missing {missing}: put a StateActionExplainer "
+                "and an AccuracyWeighting on the replay buffer's writes"
+            )
+        if tensordict.batch_dims != 1:
+            raise ValueError(f"EBNNTD3Loss takes a flat batch of transitions [B], got {tuple(tensordict.batch_size)}")
+        state_target, action_target = self.slope_targets(tensordict)
+        state_slope, action_slope = self._critic_slopes(tensordict)  # [n, B, d], [n, B, m]
+        weight = tensordict.get(k.slope_weight).reshape(-1).to(state_slope.dtype)  # C_t [B]
+        F._check_finite(slope_weight=weight)
+        state_sq = (state_slope - state_target).pow(2).sum(-1)  # [n, B]
+        action_sq = (action_slope - action_target).pow(2).sum(-1)
+        per_step = (weight * (self.slope_coef * state_sq + self.action_slope_coef * action_sq)).sum(0)  # [B]
+        # TD3's own reduction: its `reduction`, loss masks and prioritized-replay weights, as on the value term
+        loss = self._reduce_loss(per_step, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
+        info = {"slope_error": state_sq.mean().detach(), "action_slope_error": action_sq.mean().detach(),
+                "slope_weight": weight.mean().detach()}  # fmt: skip
+        return loss, info
+
+    @torch.no_grad()
+    def slope_targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(∇̂ˢ [B, d], ∇̂ᵃ [B, m])``, constants."""
+        if not isinstance(self.value_estimator, TD0Estimator):
+            raise ValueError(
+                f"EBNNTD3Loss's slope targets are TD3's one-step targets; the value estimator is "
+                f"{type(self.value_estimator).__name__}, not TD0Estimator (make_value_estimator(ValueEstimators.TD0))"
+            )
+        k = self.tensor_keys
+        get = tensordict.get
+        g = self._bootstrap_gradient(tensordict)
+        done = get(("next", k.done)).reshape(-1, 1)
+        terminated = get(("next", k.terminated)).reshape(-1, 1)
+        return F.td_lambda_action_slope_estimate(
+            float(self.value_estimator.gamma), 0.0, g,
+            get(k.reward_gradient).to(g), get(k.reward_action_gradient).to(g),
+            get(k.model_jacobian).to(g), get(k.model_action_jacobian).to(g), done, terminated,
+        )  # fmt: skip
+
+    def _bootstrap_gradient(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``g = ∇_s min_i Q'_i(s, clamp(π'(s)))`` at the batch's next observations ``[B, d]``."""
+        k = self.tensor_keys
+        with torch.enable_grad():
+            nxt = tensordict.get(("next", k.observation)).detach().clone().requires_grad_(True)
+            (grad,) = torch.autograd.grad(_target_value(self, tensordict.get("next"), nxt).sum(), nxt)
+        return grad.detach()
+
+    def _critic_slopes(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``∂Q_i/∂s`` ``[n, B, d]`` and ``∂Q_i/∂a`` ``[n, B, m]`` at the batch, differentiable in the critics."""
+        k, n = self.tensor_keys, self.num_qvalue_nets
+        td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(n, *tensordict.batch_size).clone()
+        obs, act = (td.get(key).detach().clone().requires_grad_(True) for key in (k.observation, k.action))
+        td.set(k.observation, obs)
+        td.set(k.action, act)
+        q = self._vmap_qvalue_network00(td, self.qvalue_network_params).get(k.state_action_value)
+        return torch.autograd.grad(q.sum(), (obs, act), create_graph=True)
+
+
+class MAGELoss(TD3Loss):
+    """The action-gradient critic of MAGE (D'Oro & Jaśkowski 2020), a baseline for EBNN-TD3 on the
+    same theory: the critic is trained to make the *action gradient* of its TD error through the
+    model vanish, at the actor's actions on real states,
+
+        ``δ_i(s, a) = r̂(s, a) + γ (1 − term) min_j Q'_j(ŝ', clamp(π'(ŝ'))) − Q_i(s, a)``,  ``(ŝ', r̂) = M(s, a)``,
+        ``L = β_TD · L_TD3 + β_a · mean_s Σ_i ‖∇_a δ_i(s, a)|_{a = π(s)}‖₁``,
+
+    with ``L_TD3`` TD3's critic loss on the real transitions (the paper's TD regulariser) and
+    ``term`` the real step's termination (the theory predicts none). Added in :meth:`value_loss`,
+    as :class:`EBNNTD3Loss`'s term is; ``action_gradient_norm`` reports the mean norm.
+
+    Args:
+        actor_network, qvalue_network, **td3_kwargs: as ``TD3Loss``'s.
+        model: the theory ``model(observation, action) -> (next_observation, reward)``,
+            differentiable in the action.
+        gradient_coef: ``β_a``.
+        td_coef: ``β_TD``.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys(TD3Loss._AcceptedKeys):
+        observation: NestedKey = keys.OBSERVATION
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network, qvalue_network, *, model, gradient_coef: float = 1.0, td_coef: float = 0.05,
+                 **td3_kwargs):  # fmt: skip
+        super().__init__(actor_network, qvalue_network, **td3_kwargs)
+        if not callable(model):
+            raise TypeError(f"model must be a model(observation, action) -> (next_observation, reward), got {model!r}")
+        for name, value in (("gradient_coef", gradient_coef), ("td_coef", td_coef)):
+            if not 0 <= value < float("inf"):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        self.model, self.gradient_coef, self.td_coef = model, float(gradient_coef), float(td_coef)
+        for p in getattr(model, "parameters", lambda: [])():
+            p.requires_grad_(False)  # the theory is given, not learned here
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``β_TD`` TD3's critic loss plus the action-gradient term."""
+        loss, metadata = super().value_loss(tensordict)
+        if not isinstance(self.value_estimator, TD0Estimator):
+            raise ValueError("MAGELoss's TD error is one-step: use TD3's TD0Estimator")
+        norm = self.action_gradient_norm(tensordict)  # [n, B]
+        metadata["action_gradient_norm"] = norm.mean().detach()
+        per_step = norm.sum(0)
+        term = self._reduce_loss(per_step, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
+        return self.td_coef * loss + self.gradient_coef * term, metadata
+
+    def action_gradient_norm(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``‖∇_a δ_i(s, a)|_{a = π(s)}‖₁`` ``[n, B]``, differentiable in the critics."""
+        k, n = self.tensor_keys, self.num_qvalue_nets
+        obs = tensordict.get(k.observation).detach()
+        with torch.no_grad(), self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            action = self.actor_network(tensordict.select(*self.actor_network.in_keys, strict=False).clone(False)).get(
+                k.action
+            )
+        action = action.detach().expand(n, *action.shape).clone().requires_grad_(True)  # one leaf per critic
+        live = (~tensordict.get(("next", k.terminated)).bool()).reshape(-1, 1)
+        gamma = float(self.value_estimator.gamma)
+        deltas = []
+        for i in range(n):  # δ_i through the model at critic i's own copy of the action
+            nxt, reward = self.model(obs, action[i])
+            deltas.append(reward + gamma * live.to(reward.dtype) * _target_value(self, tensordict, nxt))
+        acted = (
+            tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(n, *tensordict.batch_size).clone(False)
+        )
+        acted.set(k.observation, obs.expand(n, *obs.shape))
+        acted.set(k.action, action)
+        q = self._vmap_qvalue_network00(acted, self.qvalue_network_params).get(k.state_action_value)  # [n, B, 1]
+        delta = torch.stack(deltas) - q
+        (grad,) = torch.autograd.grad(delta.sum(), action, create_graph=True)
+        return grad.abs().sum(-1)
+
+
+def _target_value(loss: TD3Loss, tensordict: TensorDictBase, observation: torch.Tensor) -> torch.Tensor:
+    """TD3's bootstrap without its noise, ``min_j Q'_j(s, clamp(π'(s)))`` ``[B, 1]`` at
+    ``observation [B, d]`` (the target actor and critics), differentiable in ``observation``."""
+    k = loss.tensor_keys
+    td = tensordict.select(*loss.actor_network.in_keys, strict=False).clone(False)
+    td.set(k.observation, observation)
+    with loss.target_actor_network_params.to_module(loss.actor_network, preserve_module_state=False):
+        td = loss.actor_network(td)
+    td.set(k.action, td.get(k.action).clamp(loss.min_action, loss.max_action))
+    q = loss._vmap_qvalue_network00(
+        td.select(*loss.qvalue_network.in_keys, strict=False).expand(loss.num_qvalue_nets, *td.batch_size),
+        loss.target_qvalue_network_params,
+    ).get(k.state_action_value)
+    return q.min(0).values

@@ -1,0 +1,75 @@
+# TorchRL's TD3 example (pytorch/rl sota-implementations/td3/td3.py + config.yaml) on a
+# real-valued-action task, with EBNN swapped in (recipes/td3_ebnn.py, issue 28). Sizes scaled to
+# two CPU cores: tens of thousands of frames instead of a million.
+#   python recipes/td3_ebnn.py                               # EBNN-TD3 on the continuous navigation task
+#   python recipes/td3_ebnn.py ebnn.enabled=false            # TorchRL's own TD3 (TD3Loss), the same loop
+#   python recipes/td3_ebnn.py env.name=point_mass collector.total_frames=50000   # dm_control's point_mass, easy
+#   python recipes/td3_ebnn.py ebnn.action_slope_coef=0     # the ablation: state slopes only
+#   python recipes/td3_ebnn.py ebnn.enabled=false dyna.enabled=true   # Dyna-TD3; mage.enabled=true: MAGE
+seed: 0
+env:
+  name: navigation            # navigation (envs.navigation.reach_continuous) | point_mass (dm_control, easy)
+  max_episode_steps: null     # null: the task's own (navigation 50, point_mass 1000)
+
+collector:
+  total_frames: 20_000
+  init_random_frames: 1_000
+  frames_per_batch: 250
+
+replay_buffer:
+  size: 100_000
+
+optim:
+  utd_ratio: 1.0
+  gamma: 0.99
+  lr: 3.0e-4
+  weight_decay: 0.0
+  batch_size: 256
+  target_update_polyak: 0.995
+  policy_update_delay: 2
+  policy_noise: 0.2
+  noise_clip: 0.5
+
+network:
+  hidden_sizes: [64, 64]
+  activation: tanh            # the same networks for TD3 and EBNN-TD3 (Tangent Prop wants smooth critics)
+
+exploration:
+  sigma: 0.1
+
+logger:
+  backend: csv                # TorchRL's loggers: csv | tensorboard | wandb | null
+  exp_name: td3_ebnn
+  eval_iter: 2_500            # frames between evaluations
+  eval_episodes: 10           # navigation: the first test starts (success rate); point_mass: returns
+
+# EBNN: what the swap adds
+ebnn:
+  enabled: true
+  theory_size: 4096           # transitions the domain theory M(s, a) is trained on (trained first if missing)
+  theory_hidden: [64, 64]
+  theory_steps: 4000
+  theory_prior: 1.0
+  theory_dir: ${oc.env:EBNN_CACHE,${oc.env:HOME}/.cache/ebnn_rl}/continuous_theories
+  weighting: lob              # lob | uniform | none
+  max_prediction_error: 1.0   # LOB*'s e_max (E2), in the raw units of the observation and reward
+  slope_coef: 0.1
+  action_slope_coef: null     # null: slope_coef; 0: state slopes only (the ablation)
+
+# Baselines on the same theory (ebnn.theory_*), with ebnn.enabled=false
+dyna:                         # Dyna-TD3: imagined transitions through the theory, mixed into every batch
+  enabled: false
+  rollouts: 250               # imagined episodes started per collected batch, from sampled visited states
+  horizon: 5
+  terminal_reward: 0.5        # |r̂| that ends an imagined episode
+  real_fraction: 0.5          # of each batch; the rest imagined
+mage:                         # MAGE (D'Oro & Jaśkowski 2020): the TD error's action gradient through the theory
+  enabled: false
+  gradient_coef: 1.0
+  td_coef: 0.05
+
+hydra:
+  run:
+    dir: outputs/td3_ebnn/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,282 @@
+"""TorchRL's own TD3 recipe (pytorch/rl ``sota-implementations/td3/td3.py``) on a real-valued-action
+task, with EBNN swapped in (issue 28): the same collector, replay buffer, ``value_loss`` /
+``actor_loss`` calls, delayed actor updates, ``SoftUpdate`` and logger. What EBNN changes is
+marked ``# EBNN``: a state-action theory ``M(s, a)``, its explanation on buffer writes (episodes
+held until they end, then explained and weighted whole) and ``EBNNTD3Loss`` for ``TD3Loss``.
+``ebnn.enabled=false`` runs TorchRL's TD3 itself, for comparison; with ``dyna.enabled=true``
+Dyna-TD3 (imagined transitions through the same theory) and with ``mage.enabled=true`` the MAGE
+critic (the TD error's action gradient through the theory), the issue's baselines.
+
+    python recipes/td3_ebnn.py [ebnn.enabled=false [dyna.enabled=true | mage.enabled=true]] [env.name=point_mass]
+"""
+
+from __future__ import annotations
+
+import time
+
+import hydra
+import torch
+import tqdm
+from omegaconf import DictConfig
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import CatTensors, Compose, DMControlEnv, DoubleToFloat, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, AdditiveGaussianModule, ValueOperator
+from torchrl.objectives import SoftUpdate, TD3Loss
+from torchrl.record.loggers import generate_exp_name, get_logger
+
+from ebnn_rl import AccuracyWeighting, EBNNTD3Loss, StateActionExplainer, StateActionModel, WholeEpisodes
+from ebnn_rl.td3 import MAGELoss
+from envs import make_env as make_navigation_env
+from envs import test_starts
+from recipes import continuous_theories
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
+
+# ====================================================================
+# Environment, model and theory utils (utils.py's)
+# --------------------------------------------------------------------
+
+
+def make_env(cfg: DictConfig, seed: int) -> TransformedEnv:
+    """The task with ``observation [4]`` float32, float32 actions in ``[−1, 1]²``, episode returns
+    and step counts (TorchRL's ``RewardSum`` / ``StepCounter``, as the TD3 recipe logs them)."""
+    if cfg.env.name == "navigation":
+        steps = {} if cfg.env.max_episode_steps is None else {"step_limit": cfg.env.max_episode_steps}
+        env = TransformedEnv(
+            make_navigation_env(seed=seed, continuous=True, **steps), DoubleToFloat(in_keys_inv=["action"])
+        )
+    elif cfg.env.name == "point_mass":
+        env = TransformedEnv(DMControlEnv("point_mass", "easy"))
+        env.append_transform(CatTensors(["position", "velocity"], "observation"))
+        env.append_transform(DoubleToFloat())
+        env.set_seed(seed)
+    else:
+        raise ValueError(f"env.name must be navigation or point_mass, got {cfg.env.name!r}")
+    env.append_transform(RewardSum())
+    limit = cfg.env.max_episode_steps if cfg.env.name == "point_mass" else None  # navigation's is the task's
+    env.append_transform(StepCounter(max_steps=limit))
+    return env
+
+
+class Critic(nn.Module):
+    """``Q(s, a)``: an MLP over the concatenated observation and action."""
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: DictConfig):
+        super().__init__()
+        self.net = MLP(in_features=obs_dim + action_dim, out_features=1, num_cells=list(cfg.network.hidden_sizes),
+                       activation_class=ACTIVATIONS[cfg.network.activation])  # fmt: skip
+
+    def forward(self, observation, action):
+        return self.net(torch.cat([observation, action], -1))
+
+
+def make_td3_agent(cfg: DictConfig, spec: Bounded, obs_dim: int):
+    """The actor (tanh-bounded MLP), the critic, and the exploration policy (additive Gaussian)."""
+    mlp = MLP(in_features=obs_dim, out_features=spec.shape[-1], num_cells=list(cfg.network.hidden_sizes),
+              activation_class=ACTIVATIONS[cfg.network.activation])  # fmt: skip
+    actor = TensorDictModule(nn.Sequential(mlp, nn.Tanh()), ["observation"], ["action"])
+    critic = ValueOperator(Critic(obs_dim, spec.shape[-1], cfg), in_keys=["observation", "action"])
+    noise = AdditiveGaussianModule(spec=spec, sigma_init=cfg.exploration.sigma, sigma_end=cfg.exploration.sigma)
+    return actor, critic, TensorDictSequential(actor, noise)
+
+
+def load_theory(cfg: DictConfig) -> StateActionModel:  # EBNN (and the baselines' model)
+    """The task's theory of ``ebnn.theory_size`` transitions (recipes/continuous_theories.py)."""
+    e = cfg.ebnn
+    return continuous_theories.load_theory(e.theory_dir, cfg.env.name, e.theory_size, e.theory_hidden, e.theory_steps,
+                                           e.theory_prior)  # fmt: skip
+
+
+KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated"))
+
+
+@torch.no_grad()
+def imagine(theory, policy, start: torch.Tensor, horizon: int, terminal_reward: float) -> TensorDict:
+    """Dyna-TD3's imagined transitions: from real states ``start [N, d]``, ``horizon`` steps of
+    the exploration ``policy`` through the theory; an imagined episode ends (terminated) where
+    ``|r̂| >= terminal_reward`` (the tasks' terminal rewards are ±1), or is cut at the horizon.
+    Returns ``[n]`` transitions with :data:`KEYS`, the ended episodes' later steps dropped."""
+    rows, obs = [], start
+    alive = torch.ones(len(start), dtype=torch.bool)
+    for t in range(horizon):
+        action = policy(TensorDict(observation=obs, batch_size=[len(obs)]))["action"]
+        nxt, reward = theory(obs, action)
+        ended = reward.abs().squeeze(-1) >= terminal_reward
+        done = (ended | torch.tensor(t == horizon - 1)).unsqueeze(-1)
+        step = TensorDict({"observation": obs, "action": action, "next": {"observation": nxt, "reward": reward,
+                           "done": done, "terminated": ended.unsqueeze(-1)}}, [len(obs)])  # fmt: skip
+        rows.append(step[alive])
+        alive, obs = alive & ~ended, nxt
+    return torch.cat(rows)
+
+
+def sample(cfg: DictConfig, replay_buffer, imagined_buffer):
+    """A batch: all real (TD3, EBNN-TD3), or the ``dyna.real_fraction`` real and the rest imagined."""
+    if imagined_buffer is None or len(imagined_buffer) == 0:
+        return replay_buffer.sample()
+    n = cfg.optim.batch_size
+    real = max(1, round(cfg.dyna.real_fraction * n))
+    return torch.cat([replay_buffer.sample(real).select(*KEYS), imagined_buffer.sample(n - real).select(*KEYS)])
+
+
+def evaluate(cfg: DictConfig, actor, env) -> float:
+    """The deterministic policy's mean over ``logger.eval_episodes``: navigation its success rate
+    from the fixed test starts, point_mass its episode return."""
+    scores = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        for i in range(cfg.logger.eval_episodes):
+            td = (
+                env.reset(TensorDict(start_pose=torch.as_tensor(START_POSES[i])))
+                if cfg.env.name == "navigation"
+                else env.reset()
+            )
+            rollout = env.rollout(10_000, actor, tensordict=td, auto_reset=False, break_when_any_done=True)
+            reward = rollout["next", "reward"]
+            scores.append(float(reward[-1] > 0) if cfg.env.name == "navigation" else reward.sum().item())
+    return sum(scores) / len(scores)
+
+
+START_POSES = test_starts()
+
+
+@hydra.main(config_path="config", config_name="td3_ebnn", version_base="1.3")
+def main(cfg: DictConfig):
+    torch.manual_seed(cfg.seed)
+    train_env, eval_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000)
+    spec = train_env.action_spec
+    spec = Bounded(spec.space.low.float(), spec.space.high.float(), spec.shape)
+    actor, critic, exploration_policy = make_td3_agent(cfg, spec, train_env.observation_spec["observation"].shape[-1])
+
+    # Create the replay buffer (and Dyna-TD3's buffer of imagined transitions)
+    replay_buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.replay_buffer.size), batch_size=cfg.optim.batch_size
+    )
+    imagined_buffer, theory = None, None
+    if cfg.dyna.enabled:
+        if cfg.ebnn.enabled or cfg.mage.enabled:
+            raise ValueError(
+                "dyna.enabled=true is the Dyna-TD3 baseline: set ebnn.enabled=false and mage.enabled=false"
+            )
+        imagined_buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(cfg.replay_buffer.size))
+
+    # Create the TD3 loss
+    o = cfg.optim
+    td3_kwargs = dict(action_spec=spec, num_qvalue_nets=2, loss_function="l2", delay_actor=True, delay_qvalue=True,
+                      policy_noise=o.policy_noise, noise_clip=o.noise_clip)  # fmt: skip
+    if cfg.ebnn.enabled and cfg.mage.enabled:
+        raise ValueError("ebnn.enabled and mage.enabled are two critics: pick one")
+    if cfg.ebnn.enabled or cfg.mage.enabled or cfg.dyna.enabled:
+        theory = load_theory(cfg)
+    if cfg.ebnn.enabled:  # EBNN: the theory, explained on buffer writes, and the slope terms
+        explainer = StateActionExplainer(theory, max_prediction_error=cfg.ebnn.max_prediction_error)
+        replay_buffer.append_transform(
+            WholeEpisodes(Compose(explainer, AccuracyWeighting(cfg.ebnn.weighting))), invert=True
+        )
+        loss_module = EBNNTD3Loss(actor, critic, slope_coef=cfg.ebnn.slope_coef,
+                                  action_slope_coef=cfg.ebnn.action_slope_coef, **td3_kwargs)  # fmt: skip
+    elif cfg.mage.enabled:  # the MAGE baseline: the TD error's action gradient through the theory
+        m = cfg.mage
+        loss_module = MAGELoss(actor, critic, model=theory, gradient_coef=m.gradient_coef, td_coef=m.td_coef,
+                               **td3_kwargs)  # fmt: skip
+    else:
+        loss_module = TD3Loss(actor, critic, **td3_kwargs)
+    loss_module.make_value_estimator(gamma=o.gamma)
+    target_net_updater = SoftUpdate(loss_module, eps=o.target_update_polyak)
+
+    # Create the optimizers
+    optimizer_actor = torch.optim.Adam(
+        loss_module.actor_network_params.values(True, True), lr=o.lr, weight_decay=o.weight_decay
+    )
+    optimizer_critic = torch.optim.Adam(
+        loss_module.qvalue_network_params.values(True, True), lr=o.lr, weight_decay=o.weight_decay
+    )
+
+    # Create the logger
+    logger = None
+    if cfg.logger.backend:
+        exp_name = generate_exp_name(method_name(cfg), cfg.logger.exp_name)
+        logger = get_logger(cfg.logger.backend, logger_name=str(hydra_dir()), experiment_name=exp_name)
+
+    collector = Collector(train_env, exploration_policy, frames_per_batch=cfg.collector.frames_per_batch,
+                          total_frames=cfg.collector.total_frames,
+                          init_random_frames=cfg.collector.init_random_frames)  # fmt: skip
+
+    # Main loop
+    start_time, collected_frames, update_counter, score = time.perf_counter(), 0, 0, float("nan")
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames)
+    num_updates = int(cfg.collector.frames_per_batch * o.utd_ratio)
+    for tensordict in collector:
+        pbar.update(tensordict.numel())
+        collector.update_policy_weights_()
+        tensordict = tensordict.reshape(-1)
+        replay_buffer.extend(tensordict)
+        collected_frames += tensordict.numel()
+        if imagined_buffer is not None and len(replay_buffer) > 0:  # Dyna: imagine from visited states
+            start = replay_buffer.sample(cfg.dyna.rollouts)["observation"]
+            imagined_buffer.extend(
+                imagine(theory, exploration_policy, start, cfg.dyna.horizon, cfg.dyna.terminal_reward)
+            )
+        metrics = {}
+        if collected_frames >= cfg.collector.init_random_frames and len(replay_buffer) > 0:
+            q_losses, slope_errors = [], []
+            for _ in range(num_updates):
+                update_counter += 1
+                sampled = sample(cfg, replay_buffer, imagined_buffer)
+                q_loss, metadata = loss_module.value_loss(sampled)
+                optimizer_critic.zero_grad()
+                q_loss.backward()
+                optimizer_critic.step()
+                q_losses.append(q_loss.item())
+                if "slope_error" in metadata:
+                    slope_errors.append(metadata["slope_error"].item())
+                if update_counter % o.policy_update_delay == 0:
+                    actor_loss, _ = loss_module.actor_loss(sampled)
+                    optimizer_actor.zero_grad()
+                    actor_loss.backward()
+                    optimizer_actor.step()
+                    target_net_updater.step()
+            metrics["train/q_loss"] = sum(q_losses) / len(q_losses)
+            if slope_errors:
+                metrics["train/slope_error"] = sum(slope_errors) / len(slope_errors)
+        ended = tensordict["next", "done"].squeeze(-1)
+        if ended.any():
+            metrics["train/reward"] = tensordict["next", "episode_reward"][ended].mean().item()
+        if collected_frames % cfg.logger.eval_iter < cfg.collector.frames_per_batch:
+            score = evaluate(cfg, actor, eval_env)
+            metrics["eval/score"] = score
+            pbar.set_postfix(score=f"{score:.2f}")
+        if logger is not None:
+            for key, value in metrics.items():
+                logger.log_scalar(key, value, step=collected_frames)
+    collector.shutdown()
+    pbar.close()
+    name = method_name(cfg)
+    print(
+        f"{name} on {cfg.env.name}: score {score:.3f} after {collected_frames} frames, "
+        f"{time.perf_counter() - start_time:.0f} s"
+    )
+
+
+def method_name(cfg: DictConfig) -> str:
+    return (
+        "EBNN-TD3"
+        if cfg.ebnn.enabled
+        else "MAGE-TD3"
+        if cfg.mage.enabled
+        else "Dyna-TD3"
+        if cfg.dyna.enabled
+        else "TD3"
+    )
+
+
+def hydra_dir():
+    return hydra.core.hydra_config.HydraConfig.get().runtime.output_dir
+
+
+if __name__ == "__main__":
+    main()
