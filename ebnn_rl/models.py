@@ -362,23 +362,17 @@ class ActionModels(nn.Module):
         penalty = prior.to(obs.device) / torch.tensor(
             [max(len(g), 1) for g in groups], dtype=obs.dtype, device=obs.device
         )
-        opt = torch.optim.Adam(self.parameters(), lr=lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-        bar = _progress(steps, progress)
-        for _ in range(steps):
+
+        def step_loss():
             batch = torch.cat(
                 [
                     g if len(g) <= batch_size else g[torch.randint(len(g), (batch_size,), generator=generator)]
                     for g in groups
                 ]
             )
-            loss = self.loss(obs[batch], index[batch], nxt[batch], rew[batch]) + self._penalty(penalty)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            bar.update()
-        bar.close()
+            return self.loss(obs[batch], index[batch], nxt[batch], rew[batch]) + self._penalty(penalty)
+
+        adam_cosine(self.parameters(), step_loss, steps=steps, lr=lr, progress=progress)
         self.metadata["examples_per_action"] = min(len(g) for g in groups)
         return self
 
@@ -473,6 +467,22 @@ def _unpack(transitions: TensorDictBase, obs_dim: int, like: torch.Tensor):
         if not torch.isfinite(value).all():
             raise ValueError(f"transitions[{name!r}] has NaN or inf entries")
     return obs, act, nxt, rew
+
+
+def adam_cosine(parameters, step_loss, *, steps: int, lr: float, progress: bool = False) -> None:
+    """The theories' fixed training budget: ``steps`` Adam steps on ``step_loss()`` (a fresh
+    minibatch's loss each call) under a cosine schedule from ``lr``, with a progress bar."""
+    opt = torch.optim.Adam(parameters, lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    bar = _progress(steps, progress)
+    for _ in range(steps):
+        loss = step_loss()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        bar.update()
+    bar.close()
 
 
 def _progress(total: int, enabled: bool):

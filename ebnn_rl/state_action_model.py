@@ -23,7 +23,7 @@ from torch import nn
 from ebnn_rl import functional as F
 from ebnn_rl.functional import check_angle_dims, wrap_angle
 from ebnn_rl.io import atomic_write
-from ebnn_rl.models import _STD_FLOOR, _encode_angles, _progress, _unpack
+from ebnn_rl.models import _STD_FLOOR, _encode_angles, _unpack, adam_cosine
 
 __all__ = ["StateActionModel"]
 
@@ -127,20 +127,14 @@ class StateActionModel(nn.Module):
             buffer.copy_(data)
         target = (y - self.out_mean) / self.out_std
         penalty = prior / len(obs)
-        opt = torch.optim.Adam(self.parameters(), lr=lr)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-        bar = _progress(steps, progress)
-        for _ in range(steps):
+
+        def step_loss():
             rows = torch.randint(len(obs), (batch_size,), generator=generator) if len(obs) > batch_size else slice(None)
             out = self.net(self._inputs(obs[rows], act[rows]))
             weights = sum(p.pow(2).sum() for n, p in self.net.named_parameters() if n.endswith("weight"))
-            loss = (out - target[rows]).pow(2).mean() + penalty * weights
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            bar.update()
-        bar.close()
+            return (out - target[rows]).pow(2).mean() + penalty * weights
+
+        adam_cosine(self.parameters(), step_loss, steps=steps, lr=lr, progress=progress)
         self.metadata["examples"] = len(obs)
         return self
 

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from _jacobians import assert_explains_like_jacrev
 from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 from ebnn_rl import functional as F
@@ -523,16 +524,7 @@ def test_action_slopes_state_part_is_e5():
 def test_state_action_explanation_matches_torch_func_per_sample():
     model, _, _ = _continuous_world(seed=3)
     s, a = torch.randn(6, 3, dtype=torch.float64), torch.rand(6, 2, dtype=torch.float64)
-    nxt, _, jac_s, rho_s, jac_a, rho_a = F.state_action_explanation(model, s, a)
-    for i in range(6):
-        (js, ja), (rs, ra) = (
-            torch.func.jacrev(lambda x, y, o=o: model(x, y)[o], argnums=(0, 1))(s[i], a[i]) for o in (0, 1)
-        )
-        torch.testing.assert_close(jac_s[i], js)
-        torch.testing.assert_close(jac_a[i], ja)
-        torch.testing.assert_close(rho_s[i], rs[0])
-        torch.testing.assert_close(rho_a[i], ra[0])
-    torch.testing.assert_close(nxt, model(s, a)[0].detach())
+    assert_explains_like_jacrev(F.state_action_explanation(model, s, a), model, s, a)
 
 
 def test_action_slope_bad_input_names_the_argument():

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from _jacobians import assert_explains_like_jacrev
 from tensordict import TensorDict
 
 from ebnn_rl.state_action_model import StateActionModel
@@ -53,16 +54,9 @@ def test_explain_matches_torch_func_with_a_bearing():
         model.out_std.uniform_(0.2, 0.5)
     s = torch.tensor([[0.3, 3.1, -0.2], [0.1, -1.0, 0.4]], dtype=torch.float64)
     a = torch.tensor([[0.5, -0.2], [-0.9, 0.1]], dtype=torch.float64)
-    nxt, _, jac_s, rho_s, jac_a, rho_a = model.explain(s, a)
-    assert -math.pi < nxt[:, 1].min() and nxt[:, 1].max() <= math.pi
-    for i in range(2):
-        (js, ja), (rs, ra) = (
-            torch.func.jacrev(lambda x, y, o=o: model(x, y)[o], argnums=(0, 1))(s[i], a[i]) for o in (0, 1)
-        )
-        torch.testing.assert_close(jac_s[i], js)
-        torch.testing.assert_close(jac_a[i], ja)
-        torch.testing.assert_close(rho_s[i], rs[0])
-        torch.testing.assert_close(rho_a[i], ra[0])
+    explanation = model.explain(s, a)
+    assert -math.pi < explanation[0][:, 1].min() and explanation[0][:, 1].max() <= math.pi
+    assert_explains_like_jacrev(explanation, model, s, a)
 
 
 def test_save_load_round_trip(tmp_path):

@@ -58,12 +58,19 @@ def batch(model, n=16, seed=0, terminal_last=True):
     return AccuracyWeighting("lob")(td)
 
 
-def test_slope_targets_are_the_analytic_ones_for_a_linear_world():
-    torch.manual_seed(1)
+def linear_world(seed):
+    """``s' = A s + B a``, ``r = w·s + u·a``: the model and its ``(A, B, w, u)``."""
+    torch.manual_seed(seed)
     A, B, w, u = torch.randn(D, D) * 0.3, torch.randn(D, M) * 0.3, torch.randn(D), torch.randn(M)
 
     def model(s, a):
         return s @ A.T + a @ B.T, (s @ w + a @ u).unsqueeze(-1)
+
+    return model, (A, B, w, u)
+
+
+def test_slope_targets_are_the_analytic_ones_for_a_linear_world():
+    model, (A, B, w, u) = linear_world(seed=1)
 
     actor, critic = networks(linear=True)
     loss = EBNNTD3Loss(actor, critic, bounds=(-10.0, 10.0), num_qvalue_nets=1)
@@ -115,19 +122,25 @@ def test_gradients_reach_the_critics_only():
     assert all(not p.requires_grad and p.grad is None for p in targets)
 
 
+def assert_td3s_value_loss(loss, td):
+    """``loss.value_loss`` is ``TD3Loss``'s with the same parameters and noise (its own term off);
+    leaves ``loss`` with a TD(0) estimator, γ = 0.9."""
+    td3 = TD3Loss(loss.actor_network, loss.qvalue_network, bounds=(-1.0, 1.0))
+    td3.load_state_dict({k: v for k, v in loss.state_dict().items() if not k.startswith("model.")})
+    for module in (loss, td3):
+        module.make_value_estimator(gamma=0.9)
+    torch.manual_seed(5)
+    got = loss.value_loss(td.clone())[0]
+    torch.manual_seed(5)
+    torch.testing.assert_close(got, td3.value_loss(td.clone())[0])
+
+
 def test_zero_coefficients_are_td3_and_the_ablation_ignores_action_slopes():
     model = StateActionModel(D, M, hidden=8)
     td = batch(model)
     actor, critic = networks()
     ebnn = EBNNTD3Loss(actor, critic, bounds=(-1.0, 1.0), slope_coef=0.0)
-    td3 = TD3Loss(actor, critic, bounds=(-1.0, 1.0))
-    td3.load_state_dict(ebnn.state_dict())
-    for module in (ebnn, td3):
-        module.make_value_estimator(gamma=0.9)
-    torch.manual_seed(5)
-    got = ebnn.value_loss(td.clone())[0]
-    torch.manual_seed(5)
-    torch.testing.assert_close(got, td3.value_loss(td.clone())[0])
+    assert_td3s_value_loss(ebnn, td)
     # action_slope_coef = 0: the action slopes' targets do not matter
     state_only = EBNNTD3Loss(actor, critic, bounds=(-1.0, 1.0), action_slope_coef=0.0)
     state_only.make_value_estimator(gamma=0.9)
@@ -211,11 +224,7 @@ def test_torchrls_td3_loop_on_the_continuous_navigation_task():
 def test_mage_action_gradient_is_the_analytic_one_for_a_linear_world():
     from ebnn_rl.td3 import MAGELoss
 
-    torch.manual_seed(2)
-    A, B, w, u = torch.randn(D, D) * 0.3, torch.randn(D, M) * 0.3, torch.randn(D), torch.randn(M)
-
-    def model(s, a):
-        return s @ A.T + a @ B.T, (s @ w + a @ u).unsqueeze(-1)
+    model, (_, B, _, u) = linear_world(seed=2)
 
     actor, critic = networks(linear=True)
     loss = MAGELoss(actor, critic, model=model, bounds=(-10.0, 10.0), num_qvalue_nets=1)
@@ -238,14 +247,7 @@ def test_mage_trains_the_critics_only_and_is_td3_without_its_term():
     td = batch(model)
     actor, critic = networks()
     mage = MAGELoss(actor, critic, model=model, bounds=(-1.0, 1.0), gradient_coef=0.0, td_coef=1.0)
-    td3 = TD3Loss(actor, critic, bounds=(-1.0, 1.0))
-    td3.load_state_dict({k: v for k, v in mage.state_dict().items() if not k.startswith("model.")})
-    for module in (mage, td3):
-        module.make_value_estimator(gamma=0.9)
-    torch.manual_seed(5)
-    got = mage.value_loss(td.clone())[0]
-    torch.manual_seed(5)
-    torch.testing.assert_close(got, td3.value_loss(td.clone())[0])
+    assert_td3s_value_loss(mage, td)
     mage.gradient_coef, mage.td_coef = 1.0, 0.0
     loss, info = mage.value_loss(td.clone())
     assert info["action_gradient_norm"] > 0
