@@ -7,7 +7,9 @@ slopes by LOB*. Here the same measurement, the theory's error on the agent's own
 * :class:`TheoryTrust`: ``c(s) = clamp((e_gate − ē(s)) / (e_gate − e_full), 0, 1)`` with ``ē(s)`` the mean E2
   error of the ``k`` stored real steps nearest ``s`` (state and reward errors both: a reward head
   that predicts 0 at the goal is wrong exactly where it matters, and ensemble variance would not
-  see it);
+  see it); optionally times a global factor ``c_T`` from the reward head's error on every
+  terminal step seen (:func:`terminal_trust`), since those rare steps are seldom among a state's
+  neighbours but are what a lookahead's values rest on;
 * :class:`GatedPolicy`: acts on ``c(s) Q_n(s, ·) + (1 − c(s)) Q(s, ·)``, the depth-``n``
   lookahead where the theory is trusted and the learned Q where it is not;
 * :class:`~ebnn_rl.planning.DynaImagination` with ``trust=``: each imagined rollout is kept with
@@ -23,11 +25,12 @@ import torch
 from scipy.spatial import cKDTree
 from tensordict import TensorDictBase
 
+from ebnn_rl import keys
 from ebnn_rl.functional import _check_finite, prediction_error
 from ebnn_rl.instance_q import periodic_coordinates
 from ebnn_rl.planning import LookaheadPolicy, lookahead_action_values
 
-__all__ = ["GatedPolicy", "TheoryTrust", "gated_action_values", "trust_from_errors"]
+__all__ = ["GatedPolicy", "TheoryTrust", "gated_action_values", "terminal_trust", "trust_from_errors"]
 
 
 def trust_from_errors(errors: torch.Tensor, max_error: float, full_trust_error: float = 0.0) -> torch.Tensor:
@@ -49,6 +52,27 @@ def trust_from_errors(errors: torch.Tensor, max_error: float, full_trust_error: 
         raise ValueError("errors must be non-negative")
     mean = errors.mean(-1, keepdim=True)
     return ((max_error - mean) / (max_error - full_trust_error)).clamp(0.0, 1.0)
+
+
+def terminal_trust(reward_errors: torch.Tensor, max_error: float | None, full_trust_error: float = 0.0) -> float:
+    """The reward head's trust on the steps that end episodes (the goal, a contact):
+
+        ``ē_T = mean_i |r̂_i − r_i| / σ_r`` over the terminal steps ``i`` seen,
+        ``c_T = clamp((e_T,gate − ē_T) / (e_T,gate − e_T,full), 0, 1)``,
+
+    a scalar for every state, :class:`TheoryTrust`'s second factor. ``e_T,gate = 1`` is the
+    error of a head that predicts nothing where the reward is ±1 (the 5-example theory's, trained
+    on zeros): no use to planning. ``reward_errors [n]``; ``max_error=None``: the factor is off
+    (``1``); no terminal step seen yet: ``0`` (nothing measured).
+    """
+    if max_error is None:
+        return 1.0
+    if reward_errors.ndim != 1:
+        raise ValueError(f"reward_errors must be [n], got shape {tuple(reward_errors.shape)}")
+    if not len(reward_errors):
+        trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks the settings
+        return 0.0
+    return float(trust_from_errors(reward_errors.reshape(1, -1), max_error, full_trust_error))
 
 
 def gated_action_values(trust: torch.Tensor, planned: torch.Tensor, learned: torch.Tensor) -> torch.Tensor:
@@ -84,11 +108,15 @@ class TheoryTrust:
         full_trust_error: ``e_full``, the mean error at or below which it is trusted fully.
         neighbours: ``k``.
         feature_scale: ``σ``, a scalar or one per state entry.
+        terminal_max_error: ``e_T,gate`` of :func:`terminal_trust` (``None``: no terminal factor).
+        terminal_full_trust_error: ``e_T,full``.
     """
 
     def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.0, neighbours: int = 10,
-                 feature_scale=1.0):  # fmt: skip
+                 feature_scale=1.0, terminal_max_error: float | None = None,
+                 terminal_full_trust_error: float = 0.0):  # fmt: skip
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
+        terminal_trust(torch.zeros(1), terminal_max_error, terminal_full_trust_error)  # and these
         if not isinstance(neighbours, int) or neighbours < 1:
             raise ValueError(f"neighbours must be a positive integer, got {neighbours!r}")
         scale = torch.as_tensor(feature_scale, dtype=torch.float64)
@@ -96,7 +124,8 @@ class TheoryTrust:
             raise ValueError(f"feature_scale must be positive, got {feature_scale!r}")
         self.explainer, self.neighbours, self.feature_scale = explainer, neighbours, scale
         self.max_error, self.full_trust_error = float(max_error), float(full_trust_error)
-        self.errors, self._tree = torch.zeros(0, dtype=torch.float64), None
+        self.terminal_max_error, self.terminal_full_trust_error = terminal_max_error, float(terminal_full_trust_error)
+        self.errors, self._tree, self.terminal = torch.zeros(0, dtype=torch.float64), None, 0.0
 
     def errors_of(self, data: TensorDictBase) -> torch.Tensor:
         """E2's error ``e [N, 1]`` of each explained transition of ``data``."""
@@ -122,7 +151,23 @@ class TheoryTrust:
         if len(errors):
             coords, box = self._coordinates(observation)
             self._tree = cKDTree(coords, boxsize=box)
+        self.terminal = terminal_trust(self._terminal_reward_errors(data), self.terminal_max_error,
+                                       self.terminal_full_trust_error)  # fmt: skip
         return self
+
+    def _terminal_reward_errors(self, data: TensorDictBase) -> torch.Tensor:
+        """``|r̂ − r| / σ_r`` ``[n]`` on the steps of ``data`` that ended an episode."""
+        k = self.explainer.tensor_keys
+        if self.terminal_max_error is None:
+            return torch.zeros(0, dtype=torch.float64)
+        if ("next", keys.TERMINATED) not in data.keys(True):
+            raise KeyError(
+                f"TheoryTrust's terminal factor needs {('next', keys.TERMINATED)!r}, the steps that ended episodes"
+            )
+        ended = data.get(("next", keys.TERMINATED)).reshape(-1).bool()
+        predicted = data.get(k.predicted_reward).reshape(-1)[ended].double()
+        observed = data.get(("next", k.reward)).reshape(-1)[ended].double()
+        return (predicted - observed).abs() / self.explainer.reward_scale
 
     def _coordinates(self, observation: torch.Tensor):
         scale = self.feature_scale.expand(observation.shape[-1])
@@ -130,9 +175,9 @@ class TheoryTrust:
         return coords, box if box.any() else None
 
     def trusts_nothing(self) -> bool:
-        """Whether ``c = 0`` at every state: no step fitted, or every step's error at least ``e_gate``
-        (then every neighbourhood's mean is too)."""
-        return not len(self.errors) or bool(self.errors.min() >= self.max_error)
+        """Whether ``c = 0`` at every state: no step fitted, every step's error at least ``e_gate``
+        (then every neighbourhood's mean is too), or the terminal factor 0."""
+        return not len(self.errors) or bool(self.errors.min() >= self.max_error) or self.terminal == 0
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         if observation.ndim < 1:
@@ -143,7 +188,7 @@ class TheoryTrust:
         k = min(self.neighbours, len(self.errors))
         coords = self._coordinates(observation.reshape(-1, observation.shape[-1]))[0]
         nearest = torch.from_numpy(self._tree.query(coords, k=k)[1].reshape(len(coords), k))
-        trust = trust_from_errors(self.errors[nearest], self.max_error, self.full_trust_error)
+        trust = trust_from_errors(self.errors[nearest], self.max_error, self.full_trust_error) * self.terminal
         return trust.reshape(*lead, 1).to(observation.dtype).to(observation.device)
 
 

@@ -23,6 +23,7 @@ def test_the_default_config_passes(tmp_path):
     check_config(config("planner=dyna", tmp_path=tmp_path))
     check_config(config("planner=lookahead", tmp_path=tmp_path))
     check_config(config("planner=gated", tmp_path=tmp_path))
+    check_config(config("planner=gated", "planner.terminal_trust_error=1.0", tmp_path=tmp_path))
 
 
 @pytest.mark.parametrize(
@@ -63,6 +64,10 @@ def test_the_default_config_passes(tmp_path):
         ("planner=dyna planner.rollouts=0", "planner.rollouts must be an integer >= 1"),
         ("planner=gated planner.trust_error=0.05", "planner.trust_error must be a finite number > 0.05, got 0.05"),
         ("planner=gated planner.trust_neighbours=0", "planner.trust_neighbours must be an integer >= 1"),
+        (
+            "planner=gated planner.terminal_trust_error=0.4 planner.terminal_full_trust_error=0.5",
+            "planner.terminal_trust_error must be a finite number > 0.5, got 0.4",
+        ),
         ("planner=gated planner.dyna_terminal_reward=0", "planner.dyna_terminal_reward must be a finite number > 0"),
         ("planner=gated replay.capacity=3000", "episodes x (task.step_limit + 64 imagined)"),
         ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 20 imagined) = 60 x 70 = 4200"),

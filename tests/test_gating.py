@@ -81,6 +81,38 @@ def test_a_reward_head_wrong_at_the_goal_is_distrusted_there():
     assert torch.equal(trust(torch.tensor([[0.92, 0.05], [-0.55, 0.05]])), torch.tensor([[0.0], [1.0]]))
 
 
+def test_the_terminal_factor_distrusts_a_reward_head_that_predicts_nothing_where_episodes_end():
+    from ebnn_rl.gating import terminal_trust
+
+    # golden values: mean |r̂ − r| over terminal steps against e_T,gate 1 (the null head's) and e_T,full 0.5
+    assert terminal_trust(torch.tensor([0.2, 0.4]), 1.0, 0.5) == 1.0
+    assert terminal_trust(torch.tensor([0.6, 0.8]), 1.0, 0.5) == pytest.approx(0.6)  # (1 − 0.7) / 0.5
+    assert terminal_trust(torch.tensor([1.0, 1.0]), 1.0, 0.5) == 0.0
+    assert terminal_trust(torch.zeros(0), 1.0, 0.5) == 0.0  # nothing measured yet
+    assert terminal_trust(torch.tensor([5.0]), None) == 1.0  # off
+    with pytest.raises(ValueError, match="max_error"):
+        terminal_trust(torch.zeros(1), 0.5, 0.5)
+    # a world whose dynamics are exact everywhere and whose reward head predicts 0 at the goal:
+    # locally trusted far from the goal, but the goal steps' reward error 1 switches the factor off
+    states = torch.tensor([[0.9, 0.0], [0.95, 0.1], [-0.5, 0.0], [-0.6, 0.1], [-0.4, 0.2]])
+    actions = torch.tensor([0, 0, 1, 1, 1])  # the first two step past x = 1: reward +1, predicted 0
+    explain, data = explained(lambda o, a: (dynamics(o, a)[0], torch.zeros(len(o), 1)), states, actions)
+    data["next", "terminated"] = data["next", "reward"] > 0
+    local = TheoryTrust(explain, max_error=0.5, neighbours=2).fit(data)
+    gated = TheoryTrust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
+    gated.fit(data)
+    far = torch.tensor([[-0.55, 0.05]])
+    assert local(far).item() == 1.0 and gated(far).item() == 0.0 and gated.trusts_nothing()
+    # half the reward right at the goal: (1 − 0.5) / 0.5 = 1 there, the factor 1
+    halfway = lambda o, a: (dynamics(o, a)[0], 0.5 * dynamics(o, a)[1])  # noqa: E731
+    explain, data = explained(halfway, states, actions)
+    data["next", "terminated"] = data["next", "reward"] > 0
+    gated = TheoryTrust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
+    assert gated.fit(data).terminal == 1.0 and gated(far).item() == 1.0
+    with pytest.raises(KeyError, match="terminated"):
+        gated.fit(data.exclude(("next", "terminated")))
+
+
 def test_the_trust_measures_angles_on_the_circle():
     states = torch.tensor([[math.pi - 0.05, 0.0], [0.0, 0.0]])
     model = lambda o, a: (dynamics(o, a)[0] + torch.tensor([0.0, 0.4]) * (o[:, :1] > 1), dynamics(o, a)[1])  # noqa: E731

@@ -130,6 +130,8 @@ def make_trust(cfg: DictConfig, explain: Compose) -> TheoryTrust | None:
         full_trust_error=c.full_trust_error,
         neighbours=c.trust_neighbours,
         feature_scale=torch.tensor(list(c.trust_scale)),
+        terminal_max_error=c.get("terminal_trust_error"),
+        terminal_full_trust_error=c.get("terminal_full_trust_error", 0.0),
     )
 
 

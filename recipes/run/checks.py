@@ -169,6 +169,10 @@ def _check_planner(c: _Checker) -> int | None:
         c.number("planner.full_trust_error", 0)
         full = c.get("planner.full_trust_error")
         c.number("planner.trust_error", full if isinstance(full, int | float) else 0, open_low=True)
+        if c.get("planner.terminal_trust_error") is not None:
+            c.number("planner.terminal_full_trust_error", 0)
+            low = c.get("planner.terminal_full_trust_error")
+            c.number("planner.terminal_trust_error", low if isinstance(low, int | float) else 0, open_low=True)
     if name in ("dyna", "gated"):
         rollouts, horizon = c.integer("planner.rollouts", 1), c.integer("planner.horizon", 1)
         if name == "dyna":
