@@ -223,6 +223,15 @@ class StateActionExplainer(ModelJacobianExplainer):
         model_action_jacobian: NestedKey = keys.MODEL_ACTION_JACOBIAN
         reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
 
+    def __init__(self, action_models, **kwargs):
+        if isinstance(action_models, ActionModels):
+            raise TypeError(
+                "ActionModels is a theory of discrete actions (one network each): its slopes with respect to a "
+                "one-hot action are not the action's; explain it with ModelJacobianExplainer, or give a "
+                "StateActionModel"
+            )
+        super().__init__(action_models, **kwargs)
+
     def _sync_keys(self) -> None:
         super()._sync_keys()
         self.out_keys = [

@@ -278,3 +278,5 @@ def test_state_action_explainer_on_a_padded_continuous_rollout():
     assert (td[keys.ACCURACY][~mask] == 0).all()
     with pytest.raises(ValueError, match="real-valued"):
         explain(batch.clone().set("action", batch["action"].long()))
+    with pytest.raises(TypeError, match="discrete actions"):
+        StateActionExplainer(ActionModels(4, 5), max_prediction_error=0.5)
