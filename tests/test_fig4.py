@@ -272,6 +272,18 @@ def test_runs_with_different_settings_are_never_merged(synthetic, tmp_path):
     cfg["learner"]["cache_size"] = 0
     path.write_text(yaml.safe_dump(cfg))
     assert len(R.group(R.load_runs([other]))[("local_quadratic", "lob", 8192)]) == 2
+    # the gate's terminal e_T,full acts only with its e_T set: absent or 0.5, one condition while e_T is null ...
+    for seed, planner in ((3, {"name": "gated"}), (4, {"name": "gated", "terminal_trust_error": None,
+                                                      "terminal_full_trust_error": 0.5})):  # fmt: skip
+        path = other / str(seed) / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(path.read_text())
+        cfg["planner"] = planner
+        path.write_text(yaml.safe_dump(cfg))
+    assert len(R.group(R.load_runs([other]))[("local_quadratic", "lob", 8192)]) == 2
+    cfg["planner"]["terminal_trust_error"] = 1.0  # ... two once it is set
+    path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ValueError, match=r"planner\.terminal_trust_error"):
+        R.group(R.load_runs([other]))
 
 
 def test_late_gain_says_whether_a_curve_has_flattened():

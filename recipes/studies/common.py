@@ -162,6 +162,7 @@ _NOT_A_CONDITION = (
     "learner.cache_size",  # the local quadratic Q's kept fits: the same values either way
 )
 _UNUSED_BY_INDUCTIVE = ("theory_size", "theory.", "explain.")
+_INERT_UNLESS = {"planner.terminal_full_trust_error": "planner.terminal_trust_error"}  # the gate's terminal factor
 
 
 def settings_that_differ(members: list[Run]) -> list[str]:
@@ -175,6 +176,8 @@ def settings_that_differ(members: list[Run]) -> list[str]:
         if {f.get(f"{name}.name") for f in flat} <= {"none", None}:
             keys = [k for k in keys if not k.startswith(f"{name}.")]
     keys = [k for k in keys if {repr(f.get(k)) for f in flat} != {repr(None)}]
+    # a setting that acts only with another one set: inert where that one is null in every run
+    keys = [k for k in keys if k not in _INERT_UNLESS or {repr(f.get(_INERT_UNLESS[k])) for f in flat} != {repr(None)}]
     out = []
     for key in keys:
         values = {repr(f.get(key, "<absent>")) for f in flat}
