@@ -153,3 +153,8 @@ def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_pa
                     level, run.seed) and (theory is None or int(r["theory_size"]) == theory)]  # fmt: skip
             success = np.array([float(r["success_rate"]) for r in mine])
             np.testing.assert_array_equal(success, run.success)
+
+
+def test_no_planning_depths_load_no_theory():
+    # main: the report trained every missing theory for a table with no column (planning_depths=[])
+    assert M.pure_planning(None, [5, 8192], {}, None, [], gamma=0.8, terminal_reward=0.5) == {5: {}, 8192: {}}

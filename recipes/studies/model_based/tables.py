@@ -121,7 +121,10 @@ def same_runs(a: list[R.Run], b: list[R.Run]) -> tuple[int, int]:
 
 def pure_planning(theory_cfg, sizes, task: dict, starts: np.ndarray, depths, *, gamma: float, terminal_reward: float):
     """Success rate on ``starts`` of the lookahead policy with a zero Q at each depth, per theory:
-    what the theory alone can do from episode 0 (``{size: {depth: success}}``)."""
+    what the theory alone can do from episode 0 (``{size: {depth: success}}``; no depths: no
+    theory is loaded, none trained)."""
+    if not len(depths):
+        return {size: {} for size in sizes}
     from ebnn_rl.planning import LookaheadPolicy
     from envs.evaluation import Evaluator
     from envs.navigation import NUM_ACTIONS
