@@ -157,4 +157,8 @@ def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_pa
 
 def test_no_planning_depths_load_no_theory():
     # main: the report trained every missing theory for a table with no column (planning_depths=[])
-    assert M.pure_planning(None, [5, 8192], {}, None, [], gamma=0.8, terminal_reward=0.5) == {5: {}, 8192: {}}
+    planning = M.pure_planning(None, [5, 8192], {}, None, [], gamma=0.8, terminal_reward=0.5)
+    assert planning == {5: {}, 8192: {}}
+    from recipes.studies.model_based.report import _planning_table
+
+    assert _planning_table({0.0: planning}, {}) == []  # and the report has no empty section for it
