@@ -5,6 +5,7 @@
 # alike: the mean over theories 13, 202 and 8192, validation starts, tuning seeds 100-102, 60
 # episodes. The factor off is the first step's kept setting (its runs score the comparison).
 #   python recipes/train.py -m +sweep=tune_gated_terminal planner.trust_error=0.2 planner.full_trust_error=0.05
+# (the first step's kept trust on the command line, as recipes/studies/model_based/study.sh passes it)
 defaults:
   - tune_gated
 hydra:
@@ -13,7 +14,5 @@ hydra:
     subdir: eT_${planner.terminal_trust_error}_eTfull_${planner.terminal_full_trust_error}/theory_${theory_size}/seed_${seed}
   sweeper:
     params:
-      planner.trust_error: 0.2
-      planner.full_trust_error: 0.05
       planner.terminal_trust_error: 1.0
       planner.terminal_full_trust_error: 0.25,0.5,0.75
