@@ -137,6 +137,19 @@ def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
     np.testing.assert_allclose(trust, [1.0, 0.0], atol=1e-6)  # (0.3 − 0.3) / (0.3 − 0.05) = 0: its own step
     M.plot_trust([run], tmp_path / "trust.png")
     assert (tmp_path / "trust.png").stat().st_size > 5_000
+    # a run with the terminal factor: its steps' trust is times c_T (here the terminal step's reward
+    # error 0.75 against e_T 1 and e_T,full 0.5: c_T = 0.5)
+    terminal = {**planner, "terminal_trust_error": 1.0, "terminal_full_trust_error": 0.5}
+    write_run(tmp_path / "t", planner=terminal, success=ramp(10))
+    t_path = tmp_path / "t" / ".hydra" / "config.yaml"
+    t_path.write_text(t_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
+    replay["next", "terminated"] = torch.tensor([[False], [True], [False]])
+    replay["next", "reward"] = torch.tensor([[0.0], [0.85], [0.0]])  # r̂ 0.1 at the terminal step: error 0.75
+    torch.save({"replay": replay}, tmp_path / "t" / "checkpoint.pt")
+    (run,) = R.load_runs([tmp_path / "t"])
+    assert run.settings["planner"]["terminal_trust_error"] == 1.0
+    _, trust = M.trust_on_visited(run)
+    assert trust[0] == pytest.approx(0.5)
 
 
 def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_path):
@@ -161,4 +174,4 @@ def test_no_planning_depths_load_no_theory():
     assert planning == {5: {}, 8192: {}}
     from recipes.studies.model_based.report import _planning_table
 
-    assert _planning_table({0.0: planning}, {}) == []  # and the report has no empty section for it
+    assert _planning_table({0.0: planning}, {}) == [""]  # and the report has no empty section for it

@@ -140,7 +140,7 @@ def _best_rival(by: dict, theory):
 
 def _planning_table(planning, errors) -> list[str]:
     if not any(depths for per_theory in planning.values() for depths in per_theory.values()):
-        return []  # planning_depths=[]: no column, no section
+        return [""]  # planning_depths=[]: no column, no section (the blank line that ends the tables above)
     lines = ["", "## Pure planning: lookahead with a zero Q (the theory alone, from episode 0)", ""]
     for level, per_theory in planning.items():
         depths = sorted(next(iter(per_theory.values())))

@@ -193,7 +193,7 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
     """A gated run's real steps (from its final checkpoint): each step's E2 error ``e_t`` (the
     theory's true error on that transition) and the trust ``c(s_t)`` its final
     :class:`~ebnn_rl.gating.TheoryTrust` gives that state (the step itself among its
-    ``k`` neighbours); ``([n], [n])``."""
+    ``k`` neighbours; times the terminal factor where the run had one); ``([n], [n])``."""
     from ebnn_rl.gating import TheoryTrust
     from ebnn_rl.transforms import ModelJacobianExplainer
     from envs.navigation import ANGLE_DIMS
@@ -209,6 +209,8 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
     trust = TheoryTrust(
         scales, max_error=planner["trust_error"], full_trust_error=planner["full_trust_error"],
         neighbours=planner["trust_neighbours"], feature_scale=torch.tensor(planner["trust_scale"]),
+        terminal_max_error=planner.get("terminal_trust_error"),
+        terminal_full_trust_error=planner.get("terminal_full_trust_error", 0.0),
     ).fit(replay)  # fmt: skip
     return trust.errors.numpy(), trust(replay["observation"]).reshape(-1).double().numpy()
 
