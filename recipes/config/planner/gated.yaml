@@ -16,6 +16,7 @@ trust_neighbours: 10
 trust_scale: [0.3, 1.0, 0.3, 1.0]   # the neighbours' metric (as the local quadratic Q's feature_scale), any learner
 # The terminal factor (ebnn_rl.gating.terminal_trust): c(s) times clamp((e_T − ē_T) / (e_T − e_T,full), 0, 1),
 # ē_T the reward head's mean error on the terminal steps seen; e_T = 1 is a head that predicts nothing
-# where the reward is ±1. null: off (as the untuned pilot and the first tuning ran).
-terminal_trust_error: null
+# where the reward is ±1; e_T,full as sweep/tune_gated_terminal.yaml kept it. null: off (as the first
+# tuning step, sweep/tune_gated.yaml, ran).
+terminal_trust_error: 1.0
 terminal_full_trust_error: 0.5

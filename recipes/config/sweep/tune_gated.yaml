@@ -6,7 +6,8 @@
 # validation starts, tuning seeds 100-102, 60 episodes. The grid spans the mean E2 errors of the
 # real steps (20-episode probes: theory 5 0.39, 13 0.34, 202 0.19, 8192 0.10; medians 0.28 / 0.18
 # / 0.09 / 0.04), down to gates stricter than the untuned pilot's (e_gate 0.2, e_full 0.05), which
-# trusted the 5-example theory in places and fell below EBNN there (recipes/results/gated_pilot).
+# trusted the 5-example theory in places and fell below EBNN there. Kept 0.2 / 0.05
+# (recipes/results/gated_ends).
 #   python recipes/train.py -m +sweep=tune_gated
 defaults:
   - override /hydra/launcher: joblib
@@ -18,6 +19,8 @@ logging:
   rerun: false
 progress: false
 weighting: lob
+planner:
+  terminal_trust_error: null   # this step tunes the per-state trust alone; the terminal factor is the next step
 hydra:
   sweep:
     dir: multirun/tune_gated
