@@ -33,8 +33,8 @@ class EBNNTD3Loss(TD3Loss):
         ``∇̂ˢ_t = ρˢ_t + γ (1 − term_t) g_{t+1} Jˢ_t``,  ``∇̂ᵃ_t = ρᵃ_t + γ (1 − term_t) g_{t+1} Jᵃ_t``,
 
     ``g_{t+1} = ∇_s min_i Q'_i(s, clamp(π'(s)))`` at ``s_{t+1}``, the total derivative of TD3's
-    bootstrap through the target actor (its target-policy noise left out: a constant offset in the
-    value target, not a function of the state). ``C_t`` is ``("ebnn", "slope_weight")`` (LOB*,
+    bootstrap through the target actor (its target-policy smoothing noise left out: the noise does
+    not depend on the state, and the slope taught is the noise-free bootstrap's). ``C_t`` is ``("ebnn", "slope_weight")`` (LOB*,
     :class:`~ebnn_rl.transforms.AccuracyWeighting`), the Jacobians the
     :class:`~ebnn_rl.transforms.StateActionExplainer`'s. The term is added to :meth:`value_loss`
     (TorchRL's TD3 recipe calls it directly) and reported as ``slope_error`` /
