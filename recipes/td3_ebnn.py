@@ -115,6 +115,14 @@ def imagine(theory, policy, start: torch.Tensor, horizon: int, terminal_reward: 
     return torch.cat(rows)
 
 
+def dyna_terminal_reward(cfg: DictConfig) -> float:
+    """``dyna.terminal_reward``, or the task's: navigation ends at ±1 (0.5 tells them apart from
+    0); point_mass never terminates, so no predicted reward ends an imagined episode there."""
+    if cfg.dyna.terminal_reward is not None:
+        return float(cfg.dyna.terminal_reward)
+    return 0.5 if cfg.env.name == "navigation" else float("inf")
+
+
 def sample(cfg: DictConfig, replay_buffer, imagined_buffer):
     """A batch: all real (TD3, EBNN-TD3), or the ``dyna.real_fraction`` real and the rest imagined."""
     if imagined_buffer is None or len(imagined_buffer) == 0:
@@ -219,7 +227,7 @@ def main(cfg: DictConfig):
         if imagined_buffer is not None and len(replay_buffer) > 0:  # Dyna: imagine from visited states
             start = replay_buffer.sample(cfg.dyna.rollouts)["observation"]
             imagined_buffer.extend(
-                imagine(theory, exploration_policy, start, cfg.dyna.horizon, cfg.dyna.terminal_reward)
+                imagine(theory, exploration_policy, start, cfg.dyna.horizon, dyna_terminal_reward(cfg))
             )
         metrics = {}
         if collected_frames >= cfg.collector.init_random_frames and len(replay_buffer) > 0:

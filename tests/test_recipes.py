@@ -321,6 +321,16 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
         ([], "EBNN-TD3 on navigation"),
         (["env.name=point_mass", "env.max_episode_steps=100", "ebnn.action_slope_coef=0"], "EBNN-TD3 on point_mass"),
         (["ebnn.enabled=false", "dyna.enabled=true", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
+        (
+            [
+                "ebnn.enabled=false",
+                "dyna.enabled=true",
+                "dyna.rollouts=20",
+                "env.name=point_mass",
+                "env.max_episode_steps=100",
+            ],
+            "Dyna-TD3 on point_mass",
+        ),
         (["ebnn.enabled=false", "mage.enabled=true"], "MAGE-TD3 on navigation"),
     ],
 )
@@ -401,3 +411,14 @@ def test_dyna_td3_imagines_until_a_terminal_reward_or_the_horizon():
     assert isinstance(out, TensorDict) and len(out) == 5  # 3 steps + 2 steps, none after an ending
     assert out["next", "terminated"].sum() == 2 and out["next", "done"].sum() == 2
     torch.testing.assert_close(out["next", "reward"].sum(), torch.tensor(2.0))
+
+
+def test_dyna_td3_ends_imagined_episodes_only_where_the_task_does():
+    from omegaconf import OmegaConf
+
+    from recipes.td3_ebnn import dyna_terminal_reward
+
+    cfg = lambda name, r=None: OmegaConf.create({"env": {"name": name}, "dyna": {"terminal_reward": r}})  # noqa: E731
+    assert dyna_terminal_reward(cfg("navigation")) == 0.5
+    assert dyna_terminal_reward(cfg("point_mass")) == float("inf")  # its shaped reward ends nothing
+    assert dyna_terminal_reward(cfg("point_mass", 2.0)) == 2.0

@@ -61,7 +61,8 @@ dyna:                         # Dyna-TD3: imagined transitions through the theor
   enabled: false
   rollouts: 250               # imagined episodes started per collected batch, from sampled visited states
   horizon: 5
-  terminal_reward: 0.5        # |r̂| that ends an imagined episode
+  terminal_reward: null       # |r̂| that ends an imagined episode; null: the task's (navigation 0.5: its ±1
+                              # endings; point_mass none: its shaped reward ends nothing)
   real_fraction: 0.5          # of each batch; the rest imagined
 mage:                         # MAGE (D'Oro & Jaśkowski 2020): the TD error's action gradient through the theory
   enabled: false
