@@ -28,7 +28,8 @@ def test_an_unknown_name_is_an_attribute_error():
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = {"recipes.train", "recipes.dqn_ebnn", "recipes.td3_ebnn", "recipes.pretrain_theories",
                 "recipes.studies.tuned",
-                *(f"recipes.studies.{s}.report" for s in ("fig4", "model_based", "lifelong", "continuous"))}  # fmt: skip
+                *(f"recipes.studies.{s}.report"
+                  for s in ("fig4", "model_based", "lifelong", "continuous"))}  # fmt: skip
 # who may import whom: the library nothing of ours, the task the library, the run both, studies the run
 MAY_IMPORT = {
     "ebnn_rl": ("ebnn_rl",),
