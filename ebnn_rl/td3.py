@@ -34,8 +34,8 @@ class EBNNTD3Loss(TD3Loss):
 
     ``g_{t+1} = ∇_s min_i Q'_i(s, clamp(π'(s)))`` at ``s_{t+1}``, the total derivative of TD3's
     bootstrap through the target actor (its target-policy smoothing noise left out: the noise does
-    not depend on the state, and the slope taught is the noise-free bootstrap's). ``C_t`` is ``("ebnn", "slope_weight")`` (LOB*,
-    :class:`~ebnn_rl.transforms.AccuracyWeighting`), the Jacobians the
+    not depend on the state, and the slope taught is the noise-free bootstrap's). ``C_t`` is
+    ``("ebnn", "slope_weight")`` (LOB*, :class:`~ebnn_rl.transforms.AccuracyWeighting`), the Jacobians the
     :class:`~ebnn_rl.transforms.StateActionExplainer`'s. The term is added to :meth:`value_loss`
     (TorchRL's TD3 recipe calls it directly) and reported as ``slope_error`` /
     ``action_slope_error`` (unweighted mean squared slope errors) and ``slope_weight`` (mean
