@@ -50,6 +50,11 @@ def _encode_angles(observation: torch.Tensor, angle_mask: torch.Tensor, angle_di
     return torch.cat([cos, *(observation[..., i : i + 1].sin() for i in angle_dims)], dim=-1)
 
 
+def _wrap_entries(x: torch.Tensor, angle_mask: torch.Tensor, angle_dims: tuple) -> torch.Tensor:
+    """``x`` with its angle entries wrapped to (−π, π] (a next state, an increment)."""
+    return torch.where(angle_mask, wrap_angle(x), x) if angle_dims else x
+
+
 class AngleEncoding(nn.Module):
     """``[*B, d] -> [*B, d + n_angles]``: each angle ``θ`` (an entry of ``angle_dims``) replaced by
     ``cos θ``, and ``sin θ`` appended, the other entries unchanged. Put it first in a Q network
@@ -241,13 +246,11 @@ class ActionModels(nn.Module):
         return nxt.reshape(*lead, self.obs_dim), out[:, -1:].reshape(*lead, 1)
 
     def _next_state(self, observation: torch.Tensor, increment: torch.Tensor) -> torch.Tensor:
-        nxt = observation + increment
-        return torch.where(self.angle_mask, wrap_angle(nxt), nxt) if self.angle_dims else nxt
+        return _wrap_entries(observation + increment, self.angle_mask, self.angle_dims)
 
     def increments(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
         """Regression targets ``s' − s``, angle entries wrapped to (−π, π]."""
-        delta = next_observation - observation
-        return torch.where(self.angle_mask, wrap_angle(delta), delta) if self.angle_dims else delta
+        return _wrap_entries(next_observation - observation, self.angle_mask, self.angle_dims)
 
     @torch.no_grad()
     def explain(self, observation: torch.Tensor, action: torch.Tensor):

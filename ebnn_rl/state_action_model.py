@@ -21,9 +21,9 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from ebnn_rl import functional as F
-from ebnn_rl.functional import check_angle_dims, wrap_angle
+from ebnn_rl.functional import check_angle_dims
 from ebnn_rl.io import atomic_write
-from ebnn_rl.models import _STD_FLOOR, _encode_angles, _unpack, adam_cosine
+from ebnn_rl.models import _STD_FLOOR, _encode_angles, _unpack, _wrap_entries, adam_cosine
 
 __all__ = ["StateActionModel"]
 
@@ -85,9 +85,7 @@ class StateActionModel(nn.Module):
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(ŝ' [*B, d], r̂ [*B, 1])``."""
         out = self.net(self._inputs(observation, action)) * self.out_std + self.out_mean
-        nxt = observation + out[..., :-1]
-        nxt = torch.where(self.angle_mask, wrap_angle(nxt), nxt) if self.angle_dims else nxt
-        return nxt, out[..., -1:]
+        return _wrap_entries(observation + out[..., :-1], self.angle_mask, self.angle_dims), out[..., -1:]
 
     def explain(self, observation: torch.Tensor, action: torch.Tensor):
         """E1: ``(ŝ', r̂, Jˢ, ρˢ, Jᵃ, ρᵃ)`` (:func:`ebnn_rl.functional.state_action_explanation`)."""
@@ -95,8 +93,7 @@ class StateActionModel(nn.Module):
 
     def increments(self, observation: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
         """Regression targets ``s' − s``, angle entries wrapped to (−π, π]."""
-        delta = next_observation - observation
-        return torch.where(self.angle_mask, wrap_angle(delta), delta) if self.angle_dims else delta
+        return _wrap_entries(next_observation - observation, self.angle_mask, self.angle_dims)
 
     def fit(
         self, transitions: TensorDictBase, *, steps: int = 3000, batch_size: int = 256, lr: float = 1e-2,

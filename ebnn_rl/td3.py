@@ -96,7 +96,7 @@ class EBNNTD3Loss(TD3Loss):
         if tensordict.batch_dims != 1:
             raise ValueError(f"EBNNTD3Loss takes a flat batch of transitions [B], got {tuple(tensordict.batch_size)}")
         state_target, action_target = self.slope_targets(tensordict)
-        state_slope, action_slope = self._critic_slopes(tensordict)  # [n, B, d], [n, B, m]
+        state_slope, action_slope = _critic_slopes(self, tensordict)  # [n, B, d], [n, B, m]
         weight = tensordict.get(k.slope_weight).reshape(-1).to(state_slope.dtype)  # C_t [B]
         F._check_finite(slope_weight=weight)
         state_sq = (state_slope - state_target).pow(2).sum(-1)  # [n, B]
@@ -134,16 +134,6 @@ class EBNNTD3Loss(TD3Loss):
             nxt = tensordict.get(("next", k.observation)).detach().clone().requires_grad_(True)
             (grad,) = torch.autograd.grad(_target_value(self, tensordict.get("next"), nxt).sum(), nxt)
         return grad.detach()
-
-    def _critic_slopes(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``∂Q_i/∂s`` ``[n, B, d]`` and ``∂Q_i/∂a`` ``[n, B, m]`` at the batch, differentiable in the critics."""
-        k, n = self.tensor_keys, self.num_qvalue_nets
-        td = tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(n, *tensordict.batch_size).clone()
-        obs, act = (td.get(key).detach().clone().requires_grad_(True) for key in (k.observation, k.action))
-        td.set(k.observation, obs)
-        td.set(k.action, act)
-        q = self._vmap_qvalue_network00(td, self.qvalue_network_params).get(k.state_action_value)
-        return torch.autograd.grad(q.sum(), (obs, act), create_graph=True)
 
 
 class MAGELoss(TD3Loss):
@@ -197,28 +187,37 @@ class MAGELoss(TD3Loss):
 
     def action_gradient_norm(self, tensordict: TensorDictBase) -> torch.Tensor:
         """``‖∇_a δ_i(s, a)|_{a = π(s)}‖₁`` ``[n, B]``, differentiable in the critics."""
-        k, n = self.tensor_keys, self.num_qvalue_nets
+        k = self.tensor_keys
         obs = tensordict.get(k.observation).detach()
         with torch.no_grad(), self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
-            action = self.actor_network(tensordict.select(*self.actor_network.in_keys, strict=False).clone(False)).get(
-                k.action
-            )
-        action = action.detach().expand(n, *action.shape).clone().requires_grad_(True)  # one leaf per critic
+            acting = self.actor_network(tensordict.select(*self.actor_network.in_keys, strict=False).clone(False))
+        action = acting.get(k.action).detach().requires_grad_(True)
+        # ∇_a δ_i = ∇_a [r̂ + γ (1 − term) V'(ŝ')] − ∂Q_i/∂a: the model's part is the same for every critic
         live = (~tensordict.get(("next", k.terminated)).bool()).reshape(-1, 1)
-        gamma = float(self.value_estimator.gamma)
-        deltas = []
-        for i in range(n):  # δ_i through the model at critic i's own copy of the action
-            nxt, reward = self.model(obs, action[i])
-            deltas.append(reward + gamma * live.to(reward.dtype) * _target_value(self, tensordict, nxt))
-        acted = (
-            tensordict.select(*self.qvalue_network.in_keys, strict=False).expand(n, *tensordict.batch_size).clone(False)
-        )
-        acted.set(k.observation, obs.expand(n, *obs.shape))
-        acted.set(k.action, action)
-        q = self._vmap_qvalue_network00(acted, self.qvalue_network_params).get(k.state_action_value)  # [n, B, 1]
-        delta = torch.stack(deltas) - q
-        (grad,) = torch.autograd.grad(delta.sum(), action, create_graph=True)
+        with torch.enable_grad():
+            nxt, reward = self.model(obs, action)
+            bootstrap = reward + float(self.value_estimator.gamma) * live.to(reward.dtype) * _target_value(
+                self, tensordict, nxt
+            )
+            (through_model,) = torch.autograd.grad(bootstrap.sum(), action)  # [B, m], constant for the critics
+        acted = tensordict.select(*self.qvalue_network.in_keys, strict=False).clone(False)
+        acted.set(k.observation, obs)
+        acted.set(k.action, action.detach())
+        _, critic_slope = _critic_slopes(self, acted)  # [n, B, m], differentiable in the critics
+        grad = through_model - critic_slope
         return grad.abs().sum(-1)
+
+
+def _critic_slopes(loss: TD3Loss, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    """``∂Q_i/∂s`` ``[n, B, d]`` and ``∂Q_i/∂a`` ``[n, B, m]`` of each critic at the batch's
+    observations and actions, differentiable in the critics' parameters (a double backward)."""
+    k, n = loss.tensor_keys, loss.num_qvalue_nets
+    td = tensordict.select(*loss.qvalue_network.in_keys, strict=False).expand(n, *tensordict.batch_size).clone()
+    obs, act = (td.get(key).detach().clone().requires_grad_(True) for key in (k.observation, k.action))
+    td.set(k.observation, obs)
+    td.set(k.action, act)
+    q = loss._vmap_qvalue_network00(td, loss.qvalue_network_params).get(k.state_action_value)
+    return torch.autograd.grad(q.sum(), (obs, act), create_graph=True)
 
 
 def _target_value(loss: TD3Loss, tensordict: TensorDictBase, observation: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 
 from ebnn_rl import keys
 from ebnn_rl.state_action_model import StateActionModel
-from ebnn_rl.td3 import EBNNTD3Loss
+from ebnn_rl.td3 import EBNNTD3Loss, _critic_slopes
 from ebnn_rl.transforms import AccuracyWeighting, StateActionExplainer, WholeEpisodes
 from envs.torchrl_env import make_env
 
@@ -91,7 +91,7 @@ def test_critic_slopes_match_autograd_for_each_twin():
     actor, critic = networks()
     loss = EBNNTD3Loss(actor, critic, bounds=(-1.0, 1.0))
     td = batch(StateActionModel(D, M, hidden=8))
-    ds, da = loss._critic_slopes(td)
+    ds, da = _critic_slopes(loss, td)
     assert ds.shape == (2, 16, D) and da.shape == (2, 16, M)
     assert not torch.allclose(ds[0], ds[1])  # two critics, each its own slopes
     for i in range(2):
