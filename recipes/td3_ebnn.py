@@ -32,7 +32,7 @@ from torchrl.record.loggers import generate_exp_name, get_logger
 from ebnn_rl import AccuracyWeighting, EBNNTD3Loss, StateActionExplainer, StateActionModel, WholeEpisodes
 from ebnn_rl.td3 import MAGELoss
 from envs import make_env as make_navigation_env
-from envs import test_starts
+from envs import test_starts, validation_starts
 from recipes import continuous_theories
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -139,7 +139,7 @@ def evaluate(cfg: DictConfig, actor, env) -> float:
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         for i in range(cfg.logger.eval_episodes):
             td = (
-                env.reset(TensorDict(start_pose=torch.as_tensor(START_POSES[i])))
+                env.reset(TensorDict(start_pose=torch.as_tensor(eval_starts(cfg)[i])))
                 if cfg.env.name == "navigation"
                 else env.reset()
             )
@@ -149,12 +149,24 @@ def evaluate(cfg: DictConfig, actor, env) -> float:
     return sum(scores) / len(scores)
 
 
-START_POSES = test_starts()
+STARTS = {"test": test_starts(), "validation": validation_starts()}
+
+
+def eval_starts(cfg: DictConfig):
+    """navigation's start poses to evaluate from: ``logger.eval_starts`` ``test`` (reporting) or
+    ``validation`` (tuning, disjoint from the test starts)."""
+    if cfg.logger.eval_starts not in STARTS:
+        raise ValueError(f"logger.eval_starts must be test or validation, got {cfg.logger.eval_starts!r}")
+    if cfg.logger.eval_episodes > len(STARTS[cfg.logger.eval_starts]):
+        raise ValueError(f"logger.eval_episodes must be at most {len(STARTS['test'])} on navigation")
+    return STARTS[cfg.logger.eval_starts]
 
 
 @hydra.main(config_path="config", config_name="td3_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
     torch.manual_seed(cfg.seed)
+    if cfg.env.name == "navigation":
+        eval_starts(cfg)  # a bad logger.eval_starts fails here, not at the first evaluation
     train_env, eval_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000)
     spec = train_env.action_spec
     spec = Bounded(spec.space.low.float(), spec.space.high.float(), spec.shape)
@@ -216,7 +228,7 @@ def main(cfg: DictConfig):
 
     # Main loop
     start_time, collected_frames, update_counter, score = time.perf_counter(), 0, 0, float("nan")
-    pbar = tqdm.tqdm(total=cfg.collector.total_frames)
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, disable=not cfg.progress)
     num_updates = int(cfg.collector.frames_per_batch * o.utd_ratio)
     for tensordict in collector:
         pbar.update(tensordict.numel())

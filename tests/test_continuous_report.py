@@ -34,7 +34,7 @@ def test_areas_frames_to_the_threshold_and_the_difference_to_td3(tmp_path):
     assert R.run_episodes_to(by["EBNN-TD3, theory 64"][0], 0.6, 1) == (3750.0, False)  # interpolated
     text = C.report(by, tmp_path / "out", 0.8, reps=50).read_text()
     # by hand: 2500 (0.2 + 0.6 + 0.8) / 7500 = 0.533 and 2500 (0.6 + 0.9 + 1.0) / 7500 = 0.833
-    assert "| TD3 | 3 | 0.533 [0.533, 0.533] | 7500 [7500, 7500] |" in text
+    assert "| TD3 | 3 | 0.533 [0.533, 0.533] | 7500 [7500, 7500] | 0.80 [0.80, 0.80] | 0 |" in text
     assert "- EBNN-TD3, theory 64: 0.300 [0.300, 0.300]" in text
     assert (tmp_path / "out" / "continuous_curves.csv").read_text().count("\n") == 1 + 6 * 4
 
@@ -57,3 +57,52 @@ def test_an_unfinished_run_is_refused(tmp_path):
     write(tmp_path / "r", scores=(0.0, 0.5))
     with pytest.raises(ValueError, match="unfinished"):
         C.load([tmp_path])
+
+
+def test_thresholds_relative_to_td3s_final_score_and_the_ratio_of_frames(tmp_path):
+    for seed in range(3):
+        write(tmp_path / f"td3/{seed}", seed=seed, scores=(0.0, 0.4, 0.8, 0.8))
+        write(tmp_path / f"ebnn/{seed}", ebnn=True, seed=seed, scores=(0.4, 0.8, 1.0, 1.0))
+    text = C.report(C.load([tmp_path]), tmp_path / "out", 0.5, reps=50, relative=True).read_text()
+    # TD3's final 0.8: TD3 reaches it at 7500 frames, EBNN-TD3 at 5000 (ratio 0.67); half of it,
+    # 0.4, at 5000 and at 2500 (the first evaluation)
+    assert "| TD3 | 3 | 0.533 [0.533, 0.533] | 7500 [7500, 7500] | 5000 [5000, 5000] | 0.80 [0.80, 0.80] | 0 |" in text
+    assert "- EBNN-TD3, theory 64: 0.67 [0.67, 0.67]" in text
+    assert (tmp_path / "out" / "continuous.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="needs TD3's runs"):
+        C.report({"x": C.load([tmp_path])["EBNN-TD3, theory 64"]}, tmp_path / "o2", 0.5, reps=50, relative=True)
+
+
+def test_the_kept_setting_has_the_largest_mean_validation_score(tmp_path, capsys):
+    for lr, scores in ((1e-4, (0.0, 0.2, 0.4, 0.4)), (1e-3, (0.2, 0.6, 0.8, 1.0))):
+        for seed in (100, 101):
+            write(tmp_path / f"tune/td3/lr_{lr}/{seed}", seed=seed, scores=scores, optim={"lr": lr})
+    tuned, scores, best = C.kept(tmp_path / "tune/td3")
+    assert tuned == ["optim.lr"] and best == (1e-3,) and scores[(1e-4,)] == [0.25, 0.25]
+    C.main(["--kept", str(tmp_path / "tune/td3")])
+    assert capsys.readouterr().out.strip() == "optim.lr=0.001"
+    table = "\n".join(C.tuning_table(tmp_path / "tune"))
+    assert "| 0.001 | 2 | 0.650 | yes |" in table and "| 0.0001 | 2 | 0.250 |  |" in table
+
+
+def test_a_run_that_never_scores_in_the_second_half_is_counted_stalled(tmp_path):
+    write(tmp_path / "a", scores=(0.1, 0.0, 0.0, 0.0))
+    write(tmp_path / "b", seed=1, scores=(0.0, 0.0, 0.0, 0.05))
+    by = C.load([tmp_path])["TD3"]
+    assert [C.stalled(r) for r in sorted(by, key=lambda r: r.seed)] == [True, False]
+    assert "| 1 |" in C.report({"TD3": by}, tmp_path / "out", 0.8, reps=50).read_text().splitlines()[2]
+
+
+def test_the_action_slopes_part_is_the_full_area_minus_the_ablations(tmp_path):
+    for seed in range(2):
+        write(tmp_path / f"full/{seed}", ebnn=True, seed=seed, scores=(0.4, 0.8, 1.0, 1.0))
+        write(tmp_path / f"abl/{seed}", ebnn=True, seed=seed, scores=(0.0, 0.4, 0.8, 0.8))
+        cfg = yaml.safe_load((tmp_path / f"abl/{seed}/.hydra/config.yaml").read_text())
+        cfg["ebnn"]["action_slope_coef"] = 0
+        (tmp_path / f"abl/{seed}/.hydra/config.yaml").write_text(yaml.safe_dump(cfg))
+        write(tmp_path / f"td3/{seed}", seed=seed)
+    write(tmp_path / "mage/0", scores=(0.0, 0.4, 0.8, 0.8), mage={"enabled": True})
+    text = C.report(C.load([tmp_path]), tmp_path / "out", 0.8, reps=50).read_text()
+    assert "- EBNN-TD3, theory 64 minus MAGE-TD3, theory 64: 0.300 [0.300, 0.300]" in text
+    part = text.split("with them minus without")[1]
+    assert "- EBNN-TD3, theory 64: 0.300 [0.300, 0.300]" in part  # 0.833 - 0.533, as in the first test

@@ -422,3 +422,17 @@ def test_dyna_td3_ends_imagined_episodes_only_where_the_task_does():
     assert dyna_terminal_reward(cfg("navigation")) == 0.5
     assert dyna_terminal_reward(cfg("point_mass")) == float("inf")  # its shaped reward ends nothing
     assert dyna_terminal_reward(cfg("point_mass", 2.0)) == 2.0
+
+
+def test_td3_recipe_tunes_on_validation_starts_disjoint_from_the_test_starts():
+    from omegaconf import OmegaConf
+
+    from recipes.td3_ebnn import eval_starts
+
+    cfg = lambda starts, n=20: OmegaConf.create({"logger": {"eval_starts": starts, "eval_episodes": n}})  # noqa: E731
+    test, validation = eval_starts(cfg("test")), eval_starts(cfg("validation"))
+    assert not {tuple(p) for p in test[:20]} & {tuple(p) for p in validation[:20]}
+    with pytest.raises(ValueError, match=r"logger\.eval_starts must be test or validation"):
+        eval_starts(cfg("train"))
+    with pytest.raises(ValueError, match=r"logger\.eval_episodes must be at most"):
+        eval_starts(cfg("test", 101))

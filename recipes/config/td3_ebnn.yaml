@@ -7,6 +7,7 @@
 #   python recipes/td3_ebnn.py ebnn.action_slope_coef=0     # the ablation: state slopes only
 #   python recipes/td3_ebnn.py ebnn.enabled=false dyna.enabled=true   # Dyna-TD3; mage.enabled=true: MAGE
 seed: 0
+progress: true                # tqdm's bar over the frames
 env:
   name: navigation            # navigation (envs.navigation.reach_continuous) | point_mass (dm_control, easy)
   max_episode_steps: null     # null: the task's own (navigation 50, point_mass 1000)
@@ -22,7 +23,7 @@ replay_buffer:
 optim:
   utd_ratio: 1.0
   gamma: 0.99
-  lr: 3.0e-4
+  lr: 3.0e-4                  # TorchRL's TD3 default; the navigation study's tuning kept 1e-3 (of 1e-4, 3e-4, 1e-3)
   weight_decay: 0.0
   batch_size: 256
   target_update_polyak: 0.995
@@ -42,6 +43,7 @@ logger:
   exp_name: td3_ebnn
   eval_iter: 2_500            # frames between evaluations
   eval_episodes: 10           # navigation: the first test starts (success rate); point_mass: returns
+  eval_starts: test           # navigation: test (reporting) | validation (tuning; disjoint starts)
 
 # EBNN: what the swap adds
 ebnn:
@@ -53,7 +55,7 @@ ebnn:
   theory_dir: ${oc.env:EBNN_CACHE,${oc.env:HOME}/.cache/ebnn_rl}/continuous_theories
   weighting: lob              # lob | uniform | none
   max_prediction_error: 1.0   # LOB*'s e_max (E2), in the raw units of the observation and reward
-  slope_coef: 0.1
+  slope_coef: 0.1             # the navigation study's tuning kept 0.3 (of 0.03, 0.1, 0.3; at lr 1e-3)
   action_slope_coef: null     # null: slope_coef; 0: state slopes only (the ablation)
 
 # Baselines on the same theory (ebnn.theory_*), with ebnn.enabled=false

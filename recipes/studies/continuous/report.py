@@ -4,6 +4,12 @@ theory, the curve's area and the frames to a score threshold per run, IQM over s
 rliable's stratified-bootstrap 95% intervals, and each method's area minus TD3's.
 
     python recipes/studies/continuous/report.py RUN_DIR [RUN_DIR ...] --out DIR [--threshold 0.8]
+        [--relative-threshold 0.8] [--tuning TUNE_DIR]
+    python recipes/studies/continuous/report.py --kept TUNE_DIR/METHOD   # the kept setting, as overrides
+
+With ``--relative-threshold f`` the thresholds are TD3's final score (the IQM of its runs' last
+evaluations: "TD3's final return at the budget", issue 28's goal) and ``f`` times it, and each
+method's frames to them are compared with TD3's as a ratio.
 """
 
 from __future__ import annotations
@@ -16,14 +22,18 @@ import numpy as np
 import yaml
 
 from ebnn_rl.io import atomic_write
+from recipes.outputs import pyplot, save_figure
 from recipes.studies import common as R
+
+ABLATION = " (state slopes)"
+BASELINES = ("Dyna-TD3", "MAGE-TD3")
 
 
 def method(cfg: dict) -> str:
     """``TD3``, ``EBNN-TD3`` (with its theory size; ``state slopes`` for the ablation), ``Dyna-TD3``, ``MAGE-TD3``."""
     e = cfg["ebnn"]
     if e["enabled"]:
-        ablation = " (state slopes)" if e.get("action_slope_coef") == 0 else ""
+        ablation = ABLATION if e.get("action_slope_coef") == 0 else ""
         return f"EBNN-TD3{ablation}, theory {e['theory_size']}"
     for name, label in (("mage", "MAGE-TD3"), ("dyna", "Dyna-TD3")):
         if cfg.get(name, {}).get("enabled"):
@@ -36,47 +46,135 @@ def load(run_dirs) -> dict[str, list[R.Run]]:
     out: dict[str, list[R.Run]] = {}
     for root in run_dirs:
         for config in sorted(Path(root).rglob(".hydra/config.yaml")):
-            folder = config.parent.parent
-            scores = list(folder.glob("*/scalars/eval/score.csv"))
-            if len(scores) != 1:
-                raise FileNotFoundError(
-                    f"{folder} has {len(scores)} scalars/eval/score.csv, not one: not a finished run"
-                )
-            rows = [line.split(",") for line in scores[0].read_text().split()]
-            cfg = yaml.safe_load(config.read_text())
-            frames, score = (np.array([float(r[i]) for r in rows]) for i in (0, 1))
-            if not len(frames) or frames[-1] < cfg["collector"]["total_frames"]:
-                raise ValueError(
-                    f"{folder} is unfinished (evaluated to {frames[-1:]} of {cfg['collector']['total_frames']} frames)"
-                )
-            run = R.Run(
-                cfg["env"]["name"], method(cfg), cfg["ebnn"]["theory_size"], cfg["seed"], frames, score, cfg, folder
-            )
-            out.setdefault(method(cfg), []).append(run)
+            run = load_run(config.parent.parent)
+            out.setdefault(run.weighting, []).append(run)
     return out
 
 
-def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps: int = 2000) -> Path:
-    """``continuous.md`` and ``continuous_curves.csv`` in ``out``."""
-    out.mkdir(parents=True, exist_ok=True)
-    lines = [f"| method | seeds | area | frames to {threshold:g} | final score |", "|---|---|---|---|---|"]
-    areas = {}
-    for name, runs in sorted(by_method.items()):
-        s = R.scores(runs, window=1)
-        to = [R.run_episodes_to(r, threshold, 1) for r in runs]
-        frames, censored = np.array([f for f, _ in to]), sum(c for _, c in to)
-        areas[name] = s.area
-        lines.append(
-            f"| {name} | {len(runs)} | {R.estimate(R.iqm, s.area, reps=reps)} | "
-            f"{R.fmt_episodes(R.estimate(R.iqm, frames, reps=reps), censored)} | "
-            f"{R.estimate(R.iqm, s.final, reps=reps).fmt(2)} |"
+def load_run(folder: Path) -> R.Run:
+    """One finished run: ``learner`` is its task, ``weighting`` its :func:`method`, ``episodes``
+    the frames of its evaluations."""
+    scores = list(folder.glob("*/scalars/eval/score.csv"))
+    if len(scores) != 1:
+        raise FileNotFoundError(f"{folder} has {len(scores)} scalars/eval/score.csv, not one: not a finished run")
+    rows = [line.split(",") for line in scores[0].read_text().split()]
+    cfg = yaml.safe_load((folder / ".hydra" / "config.yaml").read_text())
+    frames, score = (np.array([float(r[i]) for r in rows]) for i in (0, 1))
+    if not len(frames) or frames[-1] < cfg["collector"]["total_frames"]:
+        raise ValueError(
+            f"{folder} is unfinished (evaluated to {frames[-1:]} of {cfg['collector']['total_frames']} frames)"
         )
-    if "TD3" in areas:
+    return R.Run(cfg["env"]["name"], method(cfg), cfg["ebnn"]["theory_size"], cfg["seed"], frames, score, cfg, folder)
+
+
+def kept(tune_dir: Path) -> tuple[list[str], dict[tuple, list[float]], tuple]:
+    """One method's tuning (``tune_dir/<setting>/<seed>`` runs): the tuned keys, each setting's
+    scores (a run's mean validation score over its curve, as the discrete study tunes) and the
+    setting kept (the largest mean over seeds)."""
+    runs = [run for group in load([tune_dir]).values() for run in group]
+    if not runs:
+        raise FileNotFoundError(f"no runs below {tune_dir}")
+    methods = {r.weighting for r in runs}
+    if len(methods) != 1:
+        raise ValueError(f"{tune_dir} tunes one method, got {sorted(methods)}")
+    return R.setting_scores(runs)
+
+
+def tuning_table(tune_root: Path) -> list[str]:
+    """Every method's tuning below ``tune_root`` (one folder per method): settings, runs, mean
+    validation score, the one kept."""
+    lines = ["", "## Tuning (validation starts)", ""]
+    for folder in sorted(p for p in Path(tune_root).iterdir() if p.is_dir()):
+        tuned, scores, best = kept(folder)
+        seeds = sorted({r.seed for g in load([folder]).values() for r in g})
+        method_name = next(iter(load([folder])))
+        head = "| " + " | ".join(tuned) + " | runs | mean validation score | kept |"
+        lines += [f"{method_name}: {', '.join(tuned)} (seeds {', '.join(map(str, seeds))})", "", head]
+        lines.append("|" + "---|" * (len(tuned) + 3))
+        for key in sorted(scores):
+            cells = [*map(str, key), str(len(scores[key])), f"{np.mean(scores[key]):.3f}", "yes" if key == best else ""]
+            lines += ["| " + " | ".join(cells) + " |"]
+        lines.append("")
+    return lines
+
+
+def stalled(run: R.Run) -> bool:
+    """A run that scored 0 at every evaluation of the budget's second half: it never started
+    (on navigation, a policy that stopped moving: no collision, no goal; see docs/continuous.md)."""
+    return bool((run.success[len(run.success) // 2 :] == 0).all())
+
+
+def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps: int = 2000, *,
+           relative: bool = False, tune_root: Path | None = None) -> Path:  # fmt: skip
+    """``continuous.md``, ``continuous_curves.csv`` and ``continuous.png`` in ``out``: per method
+    the area, frames to the thresholds and the final score (IQM [95%] over seeds), the runs that
+    :func:`stalled`, each method's
+    area minus TD3's; with ``relative`` the thresholds are TD3's final score and ``threshold``
+    times it, and the frames to TD3's final score are a ratio to TD3's own."""
+    out.mkdir(parents=True, exist_ok=True)
+    if relative and "TD3" not in by_method:
+        raise ValueError("a threshold relative to TD3's final score needs TD3's runs")
+    final = {name: R.scores(runs, window=1).final for name, runs in by_method.items()}
+    if relative:
+        td3_final = round(R.iqm(final["TD3"]), 9)  # a mean of 0.8s is 0.8000000000000002: no run would reach it
+        thresholds = {
+            f"TD3's final ({td3_final:.2f})": td3_final,
+            f"{threshold:g} x TD3's final": threshold * td3_final,
+        }
+    else:
+        thresholds = {f"{threshold:g}": threshold}
+    heads = " | ".join(f"frames to {t}" for t in thresholds)
+    lines = [f"| method | seeds | area | {heads} | final score | stalled |", "|---" * (5 + len(thresholds)) + "|"]
+    areas, frames_to = {}, {}
+    for name, runs in sorted(by_method.items()):
+        areas[name] = R.scores(runs, window=1).area
+        cells = []
+        for label, t in thresholds.items():
+            to = [R.run_episodes_to(r, t, 1) for r in runs]
+            frames_to[name, label] = np.array([f for f, _ in to])
+            cells.append(R.fmt_episodes(R.estimate(R.iqm, frames_to[name, label], reps=reps), sum(c for _, c in to)))
+        lines.append(f"| {name} | {len(runs)} | {R.estimate(R.iqm, areas[name], reps=reps)} | {' | '.join(cells)} | "
+                     f"{R.estimate(R.iqm, final[name], reps=reps).fmt(2)} | {sum(map(stalled, runs))} |")  # fmt: skip
+    others = sorted(name for name in areas if name != "TD3")
+    if "TD3" in areas and others:
         lines += ["", "Area minus TD3's (IQM difference, joint 95% interval):", ""]
         for name, area in sorted(areas.items()):
             if name != "TD3":
                 diff = R.estimate(lambda a, b: R.iqm(a) - R.iqm(b), area, areas["TD3"], reps=reps)
                 lines.append(f"- {name}: {diff}")
+    ablations = [(name, name.replace(ABLATION, "")) for name in others if ABLATION in name]
+    if any(full in areas for _, full in ablations):
+        lines += [
+            "",
+            "The action slopes' part: the area with them minus without (the ablation, state slopes only):",
+            "",
+        ]
+        for ablation, full in ablations:
+            if full in areas:
+                diff = R.estimate(lambda a, b: R.iqm(a) - R.iqm(b), areas[full], areas[ablation], reps=reps)
+                lines.append(f"- {full}: {diff}")
+    rivals = [(ebnn, b) for ebnn in others if ebnn.startswith("EBNN-TD3, ") for b in others
+              if b.startswith(BASELINES) and b.split(", ")[-1] == ebnn.split(", ")[-1]]  # fmt: skip
+    if rivals:
+        lines += [
+            "",
+            "EBNN-TD3's area minus each baseline's on the same theory (IQM difference, joint 95% interval):",
+            "",
+        ]
+        for ebnn, rival in rivals:
+            diff = R.estimate(lambda a, b: R.iqm(a) - R.iqm(b), areas[ebnn], areas[rival], reps=reps)
+            lines.append(f"- {ebnn} minus {rival}: {diff}")
+    if relative and others:
+        label = next(iter(thresholds))
+        lines += ["", f"Frames to {label} over TD3's own (IQM ratio, joint 95% interval; the goal <= 0.33;",
+                  "censored runs count at the budget, so a ratio with censored runs is a bound):", ""]  # fmt: skip
+        for name in sorted(areas):
+            if name != "TD3":
+                ratio = R.estimate(lambda a, b: R.iqm(a) / R.iqm(b), frames_to[name, label], frames_to["TD3", label],
+                                   reps=reps)  # fmt: skip
+                lines.append(f"- {name}: {ratio.fmt(2)}")
+    if tune_root is not None:
+        lines += tuning_table(tune_root)
     with atomic_write(out / "continuous.md") as f:
         f.write("\n".join(lines) + "\n")
     with atomic_write(out / "continuous_curves.csv", newline="") as f:
@@ -87,16 +185,52 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
                 writer.writerows(
                     [name, r.learner, r.theory_size, r.seed, int(x), y] for x, y in zip(r.episodes, r.success)
                 )
+    plot(by_method, out / "continuous.png", thresholds, reps)
     return out / "continuous.md"
+
+
+def plot(by_method: dict[str, list[R.Run]], path: Path, thresholds: dict[str, float], reps: int) -> None:
+    """Every method's IQM curve over seeds with its 95% band; the thresholds dotted."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, (name, runs) in enumerate(sorted(by_method.items())):
+        c = R.aggregate(runs, window=1, reps=reps)
+        color = "0.3" if name == "TD3" else plt.get_cmap("tab10")(i)
+        ax.plot(c.episodes, c.iqm, color=color, lw=2.5 if name == "TD3" else 1.5, label=f"{name} ({c.seeds} seeds)")
+        ax.fill_between(c.episodes, c.low, c.high, color=color, alpha=0.12)
+    for t in thresholds.values():
+        ax.axhline(t, color="0.5", ls=":", lw=1)
+    task = sorted({r.learner for runs in by_method.values() for r in runs})
+    ax.set_xlabel("environment steps (frames)")
+    ax.set_ylabel("test score (IQM over seeds)")
+    ax.set_title(f"{', '.join(task)}: EBNN-TD3 against TD3 (bands: 95% intervals)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+")
-    parser.add_argument("--out", required=True)
+    parser.add_argument("run_dirs", nargs="*")
+    parser.add_argument("--out")
     parser.add_argument("--threshold", type=float, default=0.8)
+    parser.add_argument("--relative-threshold", type=float, default=None,
+                        help="thresholds TD3's final score and this fraction of it")  # fmt: skip
+    parser.add_argument("--tuning", help="the tuning runs' folder (one folder per method): their table")
+    parser.add_argument("--kept", help="one method's tuning folder: print its kept setting as overrides")
     args = parser.parse_args(argv)
-    print((report(load(args.run_dirs), Path(args.out), args.threshold)).read_text())
+    if args.kept:
+        tuned, _, best = kept(Path(args.kept))
+        print(" ".join(f"{k}={v}" for k, v in zip(tuned, best)))
+        return
+    if not args.run_dirs or not args.out:
+        parser.error("give RUN_DIR ... and --out (or --kept TUNE_DIR)")
+    relative = args.relative_threshold is not None
+    threshold = args.relative_threshold if relative else args.threshold
+    md = report(load(args.run_dirs), Path(args.out), threshold, relative=relative,
+                tune_root=Path(args.tuning) if args.tuning else None)  # fmt: skip
+    print(md.read_text())
 
 
 if __name__ == "__main__":

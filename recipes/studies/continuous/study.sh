@@ -1,0 +1,107 @@
+#!/usr/bin/env bash
+# The real-valued-action study of issue 28 on the continuous navigation task: TD3 and EBNN-TD3
+# tuned alike (3 settings x 3 seeds on the validation starts, seeds 100-102, the largest mean
+# validation score kept: TD3's learning rate, then EBNN-TD3's slope coefficient on it), then
+# seeds 0-9 on the test starts: TD3, EBNN-TD3 with the strong (16,384) and the weak (64) theory,
+# and the ablation (state slopes only, strong theory); then the baselines on the strong theory,
+# each tuned alike on the tuned TD3 (3 settings x 3 validation seeds), seeds 0-9: Dyna-TD3
+# (imagined transitions: the real fraction of a batch) and MAGE-TD3 (the TD term's weight);
+# then the report.
+#   bash recipes/studies/continuous/study.sh [STUDY_STEPS="tune runs dyna mage report"] [STUDY_DIR=multirun] [JOBS=2]
+# A finished run (its folder holds `done`) is skipped when the command is run again; a run
+# killed part-way restarts from its first frame (the TD3 recipe keeps no checkpoint).
+set -euo pipefail
+study_name=continuous
+default_steps="tune runs dyna mage report"
+# shellcheck source=../common.sh
+source "$(dirname "$0")/../common.sh"
+root=$out/continuous
+jobs=${JOBS:-2}
+frames=10000
+common="collector.total_frames=$frames logger.eval_iter=1000 logger.eval_episodes=20"
+strong=16384
+weak=64
+
+# one line per run: its folder, then its overrides
+one() {
+  local dir=$1
+  shift
+  [[ -f $dir/done ]] && return 0
+  rm -rf "$dir"
+  mkdir -p "$dir"
+  python recipes/td3_ebnn.py "$@" $common logger.backend=csv progress=false hydra.run.dir="$dir" >"$dir.log" 2>&1
+  touch "$dir/done"
+}
+export -f one
+export common
+pool() { xargs -P "$jobs" -L 1 bash -c 'one "$@"' _; }
+
+if step tune; then
+  # TD3's learning rate first; EBNN-TD3 is swapped into the tuned TD3 (its learning rate) and
+  # tunes its own slope coefficient, as a user swapping the loss into a tuned recipe would
+  clock tune
+  for seed in 100 101 102; do
+    for lr in 1e-4 3e-4 1e-3; do
+      echo "$root/tune/td3/lr_$lr/seed_$seed ebnn.enabled=false optim.lr=$lr seed=$seed logger.eval_starts=validation"
+    done
+  done | pool
+  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
+  clock "kept for TD3: $td3"
+  for seed in 100 101 102; do
+    for c in 0.03 0.1 0.3; do
+      echo "$root/tune/ebnn/slope_$c/seed_$seed ebnn.theory_size=$strong $td3 ebnn.slope_coef=$c seed=$seed logger.eval_starts=validation"
+    done
+  done | pool
+fi
+
+if step runs; then
+  clock runs
+  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
+  ebnn="$td3 $(python recipes/studies/continuous/report.py --kept "$root/tune/ebnn")"
+  clock "kept: TD3 $td3; EBNN-TD3 $ebnn"
+  {
+    for seed in 0 1 2 3 4 5 6 7 8 9; do
+      echo "$root/runs/td3/seed_$seed ebnn.enabled=false $td3 seed=$seed"
+      echo "$root/runs/ebnn_strong/seed_$seed ebnn.theory_size=$strong $ebnn seed=$seed"
+      echo "$root/runs/ebnn_weak/seed_$seed ebnn.theory_size=$weak $ebnn seed=$seed"
+    done
+    for seed in 0 1 2 3 4 5 6 7 8 9; do  # the ablation last
+      echo "$root/runs/ablation/seed_$seed ebnn.theory_size=$strong $ebnn ebnn.action_slope_coef=0 seed=$seed"
+    done
+  } | pool
+fi
+
+if step dyna; then  # the real fraction of each batch, on the tuned TD3
+  clock dyna
+  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
+  dyna="ebnn.enabled=false dyna.enabled=true ebnn.theory_size=$strong $td3"
+  for seed in 100 101 102; do
+    for f in 0.25 0.5 0.75; do
+      echo "$root/tune/dyna/real_$f/seed_$seed $dyna dyna.real_fraction=$f seed=$seed logger.eval_starts=validation"
+    done
+  done | pool
+  kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/dyna")
+  clock "kept for Dyna-TD3: $kept"
+  for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/dyna/seed_$seed $dyna $kept seed=$seed"; done | pool
+fi
+
+if step mage; then  # the TD regulariser's weight, on the tuned TD3
+  clock mage
+  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
+  mage="ebnn.enabled=false mage.enabled=true ebnn.theory_size=$strong $td3"
+  for seed in 100 101 102; do
+    for c in 0.05 0.2 1.0; do
+      echo "$root/tune/mage/td_$c/seed_$seed $mage mage.td_coef=$c seed=$seed logger.eval_starts=validation"
+    done
+  done | pool
+  kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/mage")
+  clock "kept for MAGE-TD3: $kept"
+  for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/mage/seed_$seed $mage $kept seed=$seed"; done | pool
+fi
+
+if step report; then
+  clock report
+  python recipes/studies/continuous/report.py "$root/runs" --out recipes/results/continuous \
+    --tuning "$root/tune" --relative-threshold 0.8
+fi
+clock done
