@@ -65,11 +65,11 @@ dyna:                         # Dyna-TD3: imagined transitions through the theor
   horizon: 5
   terminal_reward: null       # |r̂| that ends an imagined episode; null: the task's (navigation 0.5: its ±1
                               # endings; point_mass none: its shaped reward ends nothing)
-  real_fraction: 0.5          # of each batch; the rest imagined
+  real_fraction: 0.5          # of each batch; the rest imagined (the navigation study kept 0.25 of 0.25, 0.5, 0.75)
 mage:                         # MAGE (D'Oro & Jaśkowski 2020): the TD error's action gradient through the theory
   enabled: false
   gradient_coef: 1.0
-  td_coef: 0.05
+  td_coef: 0.05               # the navigation study kept 1.0 (of 0.05, 0.2, 1.0)
 
 hydra:
   run:
