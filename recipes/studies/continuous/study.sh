@@ -71,33 +71,26 @@ if step runs; then
   } | pool
 fi
 
-if step dyna; then  # the real fraction of each batch, on the tuned TD3
-  clock dyna
-  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
-  dyna="ebnn.enabled=false dyna.enabled=true ebnn.theory_size=$strong $td3"
+# a baseline on the strong theory, swapped into the tuned TD3: NAME (its config group), the
+# label of its tuned knob's folders, the knob, its three values
+baseline() {
+  local name=$1 label=$2 knob=$3
+  shift 3
+  clock "$name"
+  local base kept
+  base="ebnn.enabled=false $name.enabled=true ebnn.theory_size=$strong $(python recipes/studies/continuous/report.py --kept "$root/tune/td3")"
   for seed in 100 101 102; do
-    for f in 0.25 0.5 0.75; do
-      echo "$root/tune/dyna/real_$f/seed_$seed $dyna dyna.real_fraction=$f seed=$seed logger.eval_starts=validation"
+    for v in "$@"; do
+      echo "$root/tune/$name/${label}_$v/seed_$seed $base $knob=$v seed=$seed logger.eval_starts=validation"
     done
   done | pool
-  kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/dyna")
-  clock "kept for Dyna-TD3: $kept"
-  for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/dyna/seed_$seed $dyna $kept seed=$seed"; done | pool
-fi
+  kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/$name")
+  clock "kept for $name: $kept"
+  for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/$name/seed_$seed $base $kept seed=$seed"; done | pool
+}
 
-if step mage; then  # the TD regulariser's weight, on the tuned TD3
-  clock mage
-  td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
-  mage="ebnn.enabled=false mage.enabled=true ebnn.theory_size=$strong $td3"
-  for seed in 100 101 102; do
-    for c in 0.05 0.2 1.0; do
-      echo "$root/tune/mage/td_$c/seed_$seed $mage mage.td_coef=$c seed=$seed logger.eval_starts=validation"
-    done
-  done | pool
-  kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/mage")
-  clock "kept for MAGE-TD3: $kept"
-  for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/mage/seed_$seed $mage $kept seed=$seed"; done | pool
-fi
+if step dyna; then baseline dyna real dyna.real_fraction 0.25 0.5 0.75; fi  # the real fraction of a batch
+if step mage; then baseline mage td mage.td_coef 0.05 0.2 1.0; fi            # the TD regulariser's weight
 
 if step report; then
   clock report
