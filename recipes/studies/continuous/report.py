@@ -108,9 +108,10 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
            relative: bool = False, tune_root: Path | None = None) -> Path:  # fmt: skip
     """``continuous.md``, ``continuous_curves.csv`` and ``continuous.png`` in ``out``: per method
     the area, frames to the thresholds and the final score (IQM [95%] over seeds), the runs that
-    :func:`stalled`, each method's
-    area minus TD3's; with ``relative`` the thresholds are TD3's final score and ``threshold``
-    times it, and the frames to TD3's final score are a ratio to TD3's own."""
+    :func:`stalled`; each method's area minus TD3's, the full EBNN-TD3 minus its ablation, EBNN-TD3
+    minus each baseline on its theory; with ``relative`` the thresholds are TD3's final score and
+    ``threshold`` times it, and the frames to TD3's final score are a ratio to TD3's own; with
+    ``tune_root`` the tuning tables."""
     out.mkdir(parents=True, exist_ok=True)
     if relative and "TD3" not in by_method:
         raise ValueError("a threshold relative to TD3's final score needs TD3's runs")
