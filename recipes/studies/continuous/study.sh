@@ -29,8 +29,9 @@ one() {
   [[ -f $dir/done ]] && return 0
   rm -rf "$dir"
   mkdir -p "$dir"
-  python recipes/td3_ebnn.py "$@" $common logger.backend=csv progress=false hydra.run.dir="$dir" >"$dir.log" 2>&1
-  touch "$dir/done"
+  # `done` only after a run that succeeded: a failed one is run again, and stops the pool (xargs exits 123)
+  python recipes/td3_ebnn.py "$@" $common logger.backend=csv progress=false hydra.run.dir="$dir" >"$dir.log" 2>&1 &&
+    touch "$dir/done"
 }
 export -f one
 export common
