@@ -71,13 +71,18 @@ def kept(tune_dir: Path) -> tuple[list[str], dict[tuple, list[float]], tuple]:
     """One method's tuning (``tune_dir/<setting>/<seed>`` runs): the tuned keys, each setting's
     scores (a run's mean validation score over its curve, as the discrete study tunes) and the
     setting kept (the largest mean over seeds)."""
+    return R.setting_scores(tuning_runs(tune_dir))
+
+
+def tuning_runs(tune_dir: Path) -> list[R.Run]:
+    """The finished runs below one method's tuning folder; refused if none, or several methods."""
     runs = [run for group in load([tune_dir]).values() for run in group]
     if not runs:
         raise FileNotFoundError(f"no runs below {tune_dir}")
     methods = {r.weighting for r in runs}
     if len(methods) != 1:
         raise ValueError(f"{tune_dir} tunes one method, got {sorted(methods)}")
-    return R.setting_scores(runs)
+    return runs
 
 
 def tuning_table(tune_root: Path) -> list[str]:
@@ -85,9 +90,9 @@ def tuning_table(tune_root: Path) -> list[str]:
     validation score, the one kept."""
     lines = ["", "## Tuning (validation starts)", ""]
     for folder in sorted(p for p in Path(tune_root).iterdir() if p.is_dir()):
-        tuned, scores, best = kept(folder)
-        seeds = sorted({r.seed for g in load([folder]).values() for r in g})
-        method_name = next(iter(load([folder])))
+        runs = tuning_runs(folder)
+        tuned, scores, best = R.setting_scores(runs)
+        seeds, method_name = sorted({r.seed for r in runs}), runs[0].weighting
         head = "| " + " | ".join(tuned) + " | runs | mean validation score | kept |"
         lines += [f"{method_name}: {', '.join(tuned)} (seeds {', '.join(map(str, seeds))})", "", head]
         lines.append("|" + "---|" * (len(tuned) + 3))
