@@ -9,7 +9,8 @@ slopes by LOB*. Here the same measurement, the theory's error on the agent's own
   that predicts 0 at the goal is wrong exactly where it matters, and ensemble variance would not
   see it); optionally times a global factor ``c_T`` from the reward head's error on every
   terminal step seen (:func:`terminal_trust`), since those rare steps are seldom among a state's
-  neighbours but are what a lookahead's values rest on;
+  neighbours but are what a lookahead's values rest on; before anything is measured the trust
+  is a prior ``c₀`` (``prior_trust``);
 * :class:`GatedPolicy`: acts on ``c(s) Q_n(s, ·) + (1 − c(s)) Q(s, ·)``, the depth-``n``
   lookahead where the theory is trusted and the learned Q where it is not;
 * :class:`~ebnn_rl.planning.DynaImagination` with ``trust=``: each imagined rollout is kept with
@@ -54,7 +55,8 @@ def trust_from_errors(errors: torch.Tensor, max_error: float, full_trust_error: 
     return ((max_error - mean) / (max_error - full_trust_error)).clamp(0.0, 1.0)
 
 
-def terminal_trust(reward_errors: torch.Tensor, max_error: float | None, full_trust_error: float = 0.0) -> float:
+def terminal_trust(reward_errors: torch.Tensor, max_error: float | None, full_trust_error: float = 0.0,
+                   prior: float = 0.0) -> float:  # fmt: skip
     """The reward head's trust on the steps that end episodes (the goal, a contact):
 
         ``ē_T = mean_i |r̂_i − r_i| / σ_r`` over the terminal steps ``i`` seen,
@@ -63,7 +65,7 @@ def terminal_trust(reward_errors: torch.Tensor, max_error: float | None, full_tr
     a scalar for every state, :class:`TheoryTrust`'s second factor. ``e_T,gate = 1`` is the
     error of a head that predicts nothing where the reward is ±1 (the 5-example theory's, trained
     on zeros): no use to planning. ``reward_errors [n]``; ``max_error=None``: the factor is off
-    (``1``); no terminal step seen yet: ``0`` (nothing measured).
+    (``1``); no terminal step seen yet: ``prior`` (``c₀``, nothing measured; ``0`` by default).
     """
     if max_error is None:
         return 1.0
@@ -71,8 +73,14 @@ def terminal_trust(reward_errors: torch.Tensor, max_error: float | None, full_tr
         raise ValueError(f"reward_errors must be [n], got shape {tuple(reward_errors.shape)}")
     if not len(reward_errors):
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks the settings
-        return 0.0
+        return _check_prior(prior)
     return float(trust_from_errors(reward_errors.reshape(1, -1), max_error, full_trust_error))
+
+
+def _check_prior(prior: float) -> float:
+    if not 0 <= prior <= 1:
+        raise ValueError(f"prior_trust must lie in [0, 1], got {prior!r}")
+    return float(prior)
 
 
 def gated_action_values(trust: torch.Tensor, planned: torch.Tensor, learned: torch.Tensor) -> torch.Tensor:
@@ -99,7 +107,9 @@ class TheoryTrust:
     ``[*B, 1]``: the mean error of the ``neighbours`` nearest stored states in the metric
     ``‖wrap(x_i − x) / σ‖`` (``σ = feature_scale``, angles on the circle), against
     ``max_error`` and ``full_trust_error``. Before any step is fitted nothing has been measured,
-    and the trust is 0.
+    and the trust is the prior ``c₀`` at every state (``0`` by default: a theory is trusted only
+    once measured; ``1``: it is acted on until its first real steps say otherwise); the terminal
+    factor is ``c₀`` too until a terminal step has been seen.
 
     Args:
         explainer: the :class:`~ebnn_rl.transforms.ModelJacobianExplainer` that explained the
@@ -110,13 +120,15 @@ class TheoryTrust:
         feature_scale: ``σ``, a scalar or one per state entry.
         terminal_max_error: ``e_T,gate`` of :func:`terminal_trust` (``None``: no terminal factor).
         terminal_full_trust_error: ``e_T,full``.
+        prior_trust: ``c₀`` in ``[0, 1]``, the trust of what has not been measured yet.
     """
 
     def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.0, neighbours: int = 10,
                  feature_scale=1.0, terminal_max_error: float | None = None,
-                 terminal_full_trust_error: float = 0.0):  # fmt: skip
+                 terminal_full_trust_error: float = 0.0, prior_trust: float = 0.0):  # fmt: skip
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
         terminal_trust(torch.zeros(1), terminal_max_error, terminal_full_trust_error)  # and these
+        self.prior_trust = _check_prior(prior_trust)
         if not isinstance(neighbours, int) or neighbours < 1:
             raise ValueError(f"neighbours must be a positive integer, got {neighbours!r}")
         scale = torch.as_tensor(feature_scale, dtype=torch.float64)
@@ -152,7 +164,7 @@ class TheoryTrust:
             coords, box = self._coordinates(observation)
             self._tree = cKDTree(coords, boxsize=box)
         self.terminal = terminal_trust(self._terminal_reward_errors(data), self.terminal_max_error,
-                                       self.terminal_full_trust_error)  # fmt: skip
+                                       self.terminal_full_trust_error, self.prior_trust)  # fmt: skip
         return self
 
     def _terminal_reward_errors(self, data: TensorDictBase) -> torch.Tensor:
@@ -175,16 +187,18 @@ class TheoryTrust:
         return coords, box if box.any() else None
 
     def trusts_nothing(self) -> bool:
-        """Whether ``c = 0`` at every state: no step fitted, every step's error at least ``e_gate``
-        (then every neighbourhood's mean is too), or the terminal factor 0."""
-        return not len(self.errors) or bool(self.errors.min() >= self.max_error) or self.terminal == 0
+        """Whether ``c = 0`` at every state: no step fitted and a prior of 0, every step's error at
+        least ``e_gate`` (then every neighbourhood's mean is too), or the terminal factor 0."""
+        if not len(self.errors):
+            return self.prior_trust == 0
+        return bool(self.errors.min() >= self.max_error) or self.terminal == 0
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         if observation.ndim < 1:
             raise ValueError(f"observation must be [*B, d], got shape {tuple(observation.shape)}")
         lead = observation.shape[:-1]
         if self._tree is None:
-            return torch.zeros(*lead, 1, dtype=observation.dtype, device=observation.device)
+            return torch.full((*lead, 1), self.prior_trust, dtype=observation.dtype, device=observation.device)
         k = min(self.neighbours, len(self.errors))
         coords = self._coordinates(observation.reshape(-1, observation.shape[-1]))[0]
         nearest = torch.from_numpy(self._tree.query(coords, k=k)[1].reshape(len(coords), k))

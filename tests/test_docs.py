@@ -55,8 +55,9 @@ def overrides(args: list[str]) -> list[str]:
         if arg == "-m" or "=" not in arg or PLACEHOLDER.search(arg) or arg.startswith("hydra."):
             continue
         key, value = arg.split("=", 1)
-        if value.startswith("range("):
-            value = value[len("range(") :].split(",")[0]
+        if value.startswith("range("):  # range(stop) starts at 0, range(start, stop[, step]) at start
+            bounds = value[len("range(") : -1].split(",")
+            value = "0" if len(bounds) == 1 else bounds[0].strip()
         elif "," in value and not value.startswith(("[", "{")):
             value = value.split(",")[0]
         out.append(f"{key}={value}")

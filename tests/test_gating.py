@@ -135,6 +135,33 @@ def test_an_unfitted_trust_trusts_nothing_and_bad_data_is_refused():
             TheoryTrust(explain, **{"max_error": 0.5, **bad})
 
 
+def test_the_prior_trust_holds_until_the_theory_is_measured():
+    states = torch.tensor([[0.9, 0.0], [0.95, 0.1], [-0.5, 0.0], [-0.6, 0.1]])
+    actions = torch.tensor([1, 1, 1, 1])  # no step reaches x = 1: no terminal step among them
+    explain, data = explained(wrong_right_of_zero, states, actions)
+    data["next", "terminated"] = torch.zeros(4, 1, dtype=torch.bool)
+    args = dict(max_error=0.6, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
+    trust = TheoryTrust(explain, prior_trust=0.75, **args)
+    assert not trust.trusts_nothing() and torch.equal(trust(torch.zeros(3, 2)), torch.full((3, 1), 0.75))
+    # measured: the states' own errors (0.3 right of 0: c = 0.5; 0 left: 1), times the terminal
+    # factor, still the prior (no terminal step seen yet)
+    trust.fit(data)
+    assert trust.terminal == 0.75
+    assert torch.allclose(trust(torch.tensor([[0.92, 0.05], [-0.55, 0.05]])), torch.tensor([[0.375], [0.75]]))
+    # a terminal step seen: the factor is measured, the prior gone (reward predicted right: 1)
+    data["next", "terminated"][0] = True
+    assert trust.fit(data).terminal == 1.0
+    assert torch.allclose(trust(torch.tensor([[0.92, 0.05], [-0.55, 0.05]])), torch.tensor([[0.5], [1.0]]))
+    # the default prior 0: nothing trusted before the first fit, nor without a terminal step seen
+    default = TheoryTrust(explain, **args)
+    assert default.trusts_nothing() and torch.equal(default(torch.zeros(1, 2)), torch.zeros(1, 1))
+    data["next", "terminated"][0] = False
+    assert default.fit(data).terminal == 0.0 and default.trusts_nothing()
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="prior_trust"):
+            TheoryTrust(explain, prior_trust=bad, **args)
+
+
 def test_with_a_perfect_theory_the_gated_policy_acts_as_lookahead():
     states = grid()
     explain, data = explained(dynamics, states, torch.arange(len(states)) % A)

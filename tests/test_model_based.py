@@ -150,6 +150,16 @@ def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
     assert run.settings["planner"]["terminal_trust_error"] == 1.0
     _, trust = M.trust_on_visited(run)
     assert trust[0] == pytest.approx(0.5)
+    # one noise level a figure: a noisy run's panel says so, mixed levels are refused
+    write_run(tmp_path / "n", planner=planner, noise=0.2, success=ramp(10))
+    n_path = tmp_path / "n" / ".hydra" / "config.yaml"
+    n_path.write_text(n_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
+    torch.save({"replay": replay}, tmp_path / "n" / "checkpoint.pt")
+    (noisy,) = R.load_runs([tmp_path / "n"])
+    M.plot_trust([noisy], tmp_path / "trust_noisy.png")
+    assert (tmp_path / "trust_noisy.png").stat().st_size > 5_000
+    with pytest.raises(ValueError, match="one actuation noise level"):
+        M.plot_trust([run, noisy], tmp_path / "mixed.png")
 
 
 def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_path):

@@ -270,10 +270,23 @@ def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(t
 def test_a_gated_planner_trusting_nothing_is_ebnn_exactly(local_run, tmp_path, theory_dir):
     # no step's error is below e_gate: c = 0 everywhere, the lookahead is never asked and Dyna
     # draws nothing, so the run (random numbers included) is the plain EBNN run
+    # (and the prior trust 0: nothing is acted on before it is measured)
     run = tmp_path / "gated_nothing"
-    train(run, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", "planner=gated",
-          "planner.full_trust_error=0", "planner.trust_error=1e-12")  # fmt: skip
+    nothing = ["planner=gated", "planner.full_trust_error=0", "planner.trust_error=1e-12"]
+    train(run, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", *nothing,
+          "planner.prior_trust=0")  # fmt: skip
     assert without_wall_time(metrics(run)) == without_wall_time(metrics(local_run))
+
+
+def test_a_gated_planner_acts_on_its_prior_trust_until_the_theory_is_measured(local_run, tmp_path, theory_dir):
+    # prior 1: before any real step the policy is the lookahead's (the first evaluation, made
+    # before any training, equals a lookahead run's; the learned Q alone scores otherwise)
+    common = ["episodes=2", "evaluation.eval_every=2", "evaluation.test_starts=20", "logging.rerun=false"]
+    train(tmp_path / "look", theory_dir, *common, "planner=lookahead", "planner.terminal_reward=0.75")
+    train(tmp_path / "gated", theory_dir, *common, "planner=gated", "planner.full_trust_error=0",
+          "planner.trust_error=1e-12", "planner.prior_trust=1.0")  # fmt: skip
+    look, gated = (without_wall_time(metrics(tmp_path / name)) for name in ("look", "gated"))
+    assert gated[0] == look[0] and gated[0]["success_rate"] != metrics(local_run)[0]["success_rate"]
 
 
 def test_a_gated_planner_imagines_from_trusted_starts_and_resumes_exactly(local_run, tmp_path, theory_dir):

@@ -165,6 +165,7 @@ def _check_planner(c: _Checker) -> int | None:
     if name == "gated":
         c.number("planner.dyna_terminal_reward", 0, open_low=True)
         c.integer("planner.trust_neighbours", 1)
+        c.number("planner.prior_trust", 0, 1)
         c.positive_vector("planner.trust_scale", OBS_DIM)
         c.number("planner.full_trust_error", 0)
         full = c.get("planner.full_trust_error")

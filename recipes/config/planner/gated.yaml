@@ -20,3 +20,9 @@ trust_scale: [0.3, 1.0, 0.3, 1.0]   # the neighbours' metric (as the local quadr
 # tuning step, sweep/tune_gated.yaml, ran).
 terminal_trust_error: 1.0
 terminal_full_trust_error: 0.5
+# c₀: the trust before anything has been measured (every state before the first episode's steps are
+# fitted; the terminal factor until a terminal step has been seen). 0: the theory is used only once
+# measured; 1: acted on until its first real steps say otherwise. Kept 0.5 by sweep/tune_gated_prior.yaml
+# (0.863 against 0.789 at 0; 0.5 and 1 gave identical runs: before any training the learned Q is flat,
+# so any c₀ > 0 acts as the lookahead).
+prior_trust: 0.5

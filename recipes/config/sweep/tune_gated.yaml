@@ -21,6 +21,7 @@ progress: false
 weighting: lob
 planner:
   terminal_trust_error: null   # this step tunes the per-state trust alone; the terminal factor is the next step
+  prior_trust: 0.0             # and the prior trust the third (sweep/tune_gated_prior.yaml)
 hydra:
   sweep:
     dir: multirun/tune_gated

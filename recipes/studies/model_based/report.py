@@ -34,9 +34,11 @@ def main(cfg: DictConfig) -> None:
     M.plot(table, errors, out / "model_based.png")
     M.write_curves(groups, out / "model_based_curves.csv")
     planning = _pure_planning(cfg, errors)
-    gated = [r for r in today if M.method(r) == "gated+lob" and r.learner == "local_quadratic" and not M.noise(r)]
-    if gated:
-        M.plot_trust(gated, out / "model_based_trust.png")
+    for noisy, name in ((False, "model_based_trust.png"), (True, "model_based_trust_noisy.png")):
+        gated = [r for r in today if M.method(r) == "gated+lob" and r.learner == "local_quadratic"
+                 and bool(M.noise(r)) == noisy]  # fmt: skip
+        if gated:
+            M.plot_trust(gated, out / name)
     lines = _report(cfg, groups, table, errors, planning, M.same_runs(fig4, today))
     with atomic_write(out / "model_based.md") as f:
         f.write("\n".join(lines) + "\n")

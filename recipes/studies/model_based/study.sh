@@ -10,7 +10,8 @@
 #   3. noise: theories retrained on the task with actuation noise 0.2, then EBNN (LOB*, uniform),
 #      the inductive learner, Dyna and lookahead on the weakest and the best of them;
 #   4. the gated learner (issue 27): its trust tuned (sweep/tune_gated.yaml, as the planners were),
-#      then its terminal factor (sweep/tune_gated_terminal.yaml, with the trust kept), then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
+#      then its terminal factor (sweep/tune_gated_terminal.yaml, with the trust kept), then its prior
+#      trust (sweep/tune_gated_prior.yaml, with both kept), then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
 #      both ends; beside it EBNN (LOB*) driven by Dyna and by the lookahead alone;
 #   5. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
 # The Fig. 4 study (recipes/studies/fig4/study.sh) must have run first: its sweep is read, not rerun.
@@ -62,6 +63,12 @@ fi
 gate="$gate planner.terminal_trust_error=1.0 $(kept "$out/tune_gated_terminal")"  # e_T: the grid's constant
 # shellcheck disable=SC2086
 if step gated; then
+  clock "kept: $gate; the gated learner: tuning its prior trust"
+  train +sweep=tune_gated_prior $gate hydra.sweep.dir="$out/tune_gated_prior"
+fi
+gate="$gate $(kept "$out/tune_gated_prior")"
+# shellcheck disable=SC2086
+if step gated; then
   clock "kept: $gate; the gated learner and EBNN driven by each planner"
   train +sweep=mb_gated $gate hydra.sweep.dir="$out/model_based"
   train +sweep=mb_gated_ends $gate hydra.sweep.dir="$out/model_based"
@@ -73,6 +80,6 @@ fi
 if step report; then
   clock "report"
   python recipes/studies/model_based/report.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
-    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead,$out/tune_gated,$out/tune_gated_terminal]" "$@"
+    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead,$out/tune_gated,$out/tune_gated_terminal,$out/tune_gated_prior]" "$@"
 fi
 clock "done"

@@ -211,6 +211,7 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
         neighbours=planner["trust_neighbours"], feature_scale=torch.tensor(planner["trust_scale"]),
         terminal_max_error=planner.get("terminal_trust_error"),
         terminal_full_trust_error=planner.get("terminal_full_trust_error", 0.0),
+        prior_trust=planner.get("prior_trust", 0.0),
     ).fit(replay)  # fmt: skip
     return trust.errors.numpy(), trust(replay["observation"]).reshape(-1).double().numpy()
 
@@ -218,7 +219,9 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
 def plot_trust(runs: list[R.Run], path: Path) -> None:
     """Per theory (one panel each), the gated runs' visited states: the trust ``c(s_t)`` against
     the theory's true error ``e_t`` on the step taken there, with the trust's ramp
-    (``e_full``, ``e_gate``) marked."""
+    (``e_full``, ``e_gate``) marked. Runs of one noise level (its title says which)."""
+    if len({noise(r) for r in runs}) > 1:
+        raise ValueError("plot_trust takes the runs of one actuation noise level; plot each level apart")
     plt = pyplot()
 
     sizes = sorted({r.theory_size for r in runs})
@@ -231,7 +234,8 @@ def plot_trust(runs: list[R.Run], path: Path) -> None:
         for x in (planner["full_trust_error"], planner["trust_error"]):
             ax.axvline(x, color="0.3", lw=0.8, ls="--")
         ax.set_xscale("log")
-        ax.set_title(f"theory {size}/action", fontsize=9)
+        level = noise(runs[0])
+        ax.set_title(f"theory {size}/action" + (f", actuation noise {level:g}" if level else ""), fontsize=9)
         ax.set_xlabel("true error of the step taken (E2)")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("trust c(s) of its state")

@@ -1,0 +1,20 @@
+# @package _global_
+# The gated learner's third tuning step (issue 27): its prior trust c₀ (planner.prior_trust, the
+# trust before anything has been measured), 3 settings, with the trust and the terminal factor as
+# the first two steps kept them (planner/gated.yaml's defaults), scored alike: the mean over
+# theories 13, 202 and 8192, validation starts, tuning seeds 100-102, 60 episodes. c₀ = 0 is the
+# second step's kept learner (its runs repeated here to score the comparison).
+#   python recipes/train.py -m +sweep=tune_gated_prior
+defaults:
+  - tune_gated
+planner:
+  terminal_trust_error: 1.0   # the factor on again, as the second step kept it
+hydra:
+  sweep:
+    dir: multirun/tune_gated_prior
+    subdir: prior_${planner.prior_trust}/theory_${theory_size}/seed_${seed}
+  sweeper:
+    params:
+      planner.trust_error: 0.2
+      planner.full_trust_error: 0.05
+      planner.prior_trust: 0.0,0.5,1.0
