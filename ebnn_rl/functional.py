@@ -28,6 +28,8 @@ __all__ = [
     "n_step_accuracy",
     "one_step_accuracy",
     "prediction_error",
+    "prediction_residual",
+    "residual_error",
     "state_action_explanation",
     "successor_cuts",
     "td_lambda_action_slope_estimate",
@@ -125,6 +127,45 @@ def prediction_error(
     Shapes: ``predicted_observation``, ``observation`` ``[*B, d]``; rewards ``[*B, 1]``;
     ``state_scale`` a scalar or ``[d]``. Returns ``e`` ``[*B, 1]``.
     """
+    delta = _scaled_state_delta(predicted_observation, observation, predicted_reward, reward, state_scale,
+                                reward_scale, angle_dims)  # fmt: skip
+    return torch.linalg.vector_norm(delta, dim=-1, keepdim=True) + (predicted_reward - reward).abs() / reward_scale
+
+
+def residual_error(residual: torch.Tensor) -> torch.Tensor:
+    """E2's error of a scaled residual ``ρ = [δ_s, δ_r]`` (:func:`prediction_residual`):
+    ``e = ‖δ_s‖₂ + |δ_r|``; ``residual [*B, d + 1]`` -> ``[*B, 1]``. Of one step's residual it is
+    :func:`prediction_error`; of the mean residual of several steps, the error of the theory's
+    mean prediction there, in which zero-mean noise in the outcomes averages out and a bias does not.
+    """
+    if residual.ndim < 1 or residual.shape[-1] < 2:
+        raise ValueError(f"residual must be [*B, d + 1] with d >= 1, got shape {tuple(residual.shape)}")
+    return torch.linalg.vector_norm(residual[..., :-1], dim=-1, keepdim=True) + residual[..., -1:].abs()
+
+
+def prediction_residual(
+    predicted_observation: torch.Tensor,
+    observation: torch.Tensor,
+    predicted_reward: torch.Tensor,
+    reward: torch.Tensor,
+    *,
+    state_scale: float | torch.Tensor = 1.0,
+    reward_scale: float = 1.0,
+    angle_dims: Sequence[int] = (),
+) -> torch.Tensor:
+    """E2's signed, scaled residual of one explained step:
+    ``ρ = [(ŝ' − s') / σ_s, (r̂ − r) / σ_r]``, entries in ``angle_dims`` differenced on the circle.
+
+    Shapes as :func:`prediction_error`'s; returns ``ρ`` ``[*B, d + 1]``.
+    """
+    delta = _scaled_state_delta(predicted_observation, observation, predicted_reward, reward, state_scale,
+                                reward_scale, angle_dims)  # fmt: skip
+    return torch.cat([delta, (predicted_reward - reward) / reward_scale], dim=-1)
+
+
+def _scaled_state_delta(predicted_observation, observation, predicted_reward, reward, state_scale, reward_scale,
+                        angle_dims) -> torch.Tensor:  # fmt: skip
+    """``(ŝ' − s') / σ_s`` ``[*B, d]`` (angles on the circle), the arguments checked first."""
     if predicted_observation.shape != observation.shape:
         raise ValueError(
             f"predicted_observation {tuple(predicted_observation.shape)} and observation "
@@ -144,10 +185,7 @@ def prediction_error(
         is_angle = torch.zeros(delta.shape[-1], dtype=torch.bool, device=delta.device)
         is_angle[list(angle_dims)] = True
         delta = torch.where(is_angle, wrap_angle(delta), delta)
-    return (
-        torch.linalg.vector_norm(delta / state_scale, dim=-1, keepdim=True)
-        + (predicted_reward - reward).abs() / reward_scale
-    )
+    return delta / state_scale
 
 
 def one_step_accuracy(predicted, observed, max_error: float, **error_kwargs) -> torch.Tensor:

@@ -27,11 +27,13 @@ from scipy.spatial import cKDTree
 from tensordict import TensorDictBase
 
 from ebnn_rl import keys
-from ebnn_rl.functional import _check_finite, prediction_error
+from ebnn_rl.functional import _check_finite, prediction_error, prediction_residual, residual_error
 from ebnn_rl.instance_q import periodic_coordinates
 from ebnn_rl.planning import LookaheadPolicy, lookahead_action_values
 
 __all__ = ["GatedPolicy", "TheoryTrust", "gated_action_values", "terminal_trust", "trust_from_errors"]
+
+MEASURES = ("error", "bias")  # TheoryTrust's ē(s): the neighbours' mean error, or the error of their mean residual
 
 
 def trust_from_errors(errors: torch.Tensor, max_error: float, full_trust_error: float = 0.0) -> torch.Tensor:
@@ -121,14 +123,22 @@ class TheoryTrust:
         terminal_max_error: ``e_T,gate`` of :func:`terminal_trust` (``None``: no terminal factor).
         terminal_full_trust_error: ``e_T,full``.
         prior_trust: ``c₀`` in ``[0, 1]``, the trust of what has not been measured yet.
+        measure: ``"error"``: ``ē(s)`` the neighbours' mean E2 error (noise in the outcomes counts
+            as the theory's error); ``"bias"``: the E2 error of their mean signed residual
+            (:func:`~ebnn_rl.functional.residual_error`), the error of the theory's mean
+            prediction there: zero-mean noise averages out, a bias does not.
     """
 
     def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.0, neighbours: int = 10,
                  feature_scale=1.0, terminal_max_error: float | None = None,
-                 terminal_full_trust_error: float = 0.0, prior_trust: float = 0.0):  # fmt: skip
+                 terminal_full_trust_error: float = 0.0, prior_trust: float = 0.0,
+                 measure: str = "error"):  # fmt: skip
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
         terminal_trust(torch.zeros(1), terminal_max_error, terminal_full_trust_error)  # and these
         self.prior_trust = _check_prior(prior_trust)
+        if measure not in MEASURES:
+            raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
+        self.measure = measure
         if not isinstance(neighbours, int) or neighbours < 1:
             raise ValueError(f"neighbours must be a positive integer, got {neighbours!r}")
         scale = torch.as_tensor(feature_scale, dtype=torch.float64)
@@ -138,15 +148,23 @@ class TheoryTrust:
         self.max_error, self.full_trust_error = float(max_error), float(full_trust_error)
         self.terminal_max_error, self.terminal_full_trust_error = terminal_max_error, float(terminal_full_trust_error)
         self.errors, self._tree, self.terminal = torch.zeros(0, dtype=torch.float64), None, 0.0
+        self.residuals = torch.zeros(0, 0, dtype=torch.float64)  # measure="bias": each step's ρ [N, d + 1]
 
     def errors_of(self, data: TensorDictBase) -> torch.Tensor:
         """E2's error ``e [N, 1]`` of each explained transition of ``data``."""
+        return self._explained(data, prediction_error)
+
+    def residuals_of(self, data: TensorDictBase) -> torch.Tensor:
+        """E2's signed, scaled residual ``ρ [N, d + 1]`` of each explained transition of ``data``."""
+        return self._explained(data, prediction_residual)
+
+    def _explained(self, data: TensorDictBase, measure):
         k = self.explainer.tensor_keys
         need = [k.observation, k.predicted_observation, k.predicted_reward, ("next", k.observation), ("next", k.reward)]
         missing = [key for key in need if key not in data.keys(True)]
         if missing:
             raise KeyError(f"TheoryTrust needs explained transitions; missing {missing} (explain them first)")
-        return prediction_error(
+        return measure(
             data.get(k.predicted_observation), data.get(("next", k.observation)).to(data.get(k.predicted_observation)),
             data.get(k.predicted_reward), data.get(("next", k.reward)).to(data.get(k.predicted_reward)),
             state_scale=self.explainer.state_scale, reward_scale=self.explainer.reward_scale,
@@ -160,6 +178,8 @@ class TheoryTrust:
         observation = data.get(self.explainer.tensor_keys.observation)
         errors = self.errors_of(data).reshape(-1).double()
         self.errors, self._tree = errors, None
+        if self.measure == "bias":
+            self.residuals = self.residuals_of(data).double()
         if len(errors):
             coords, box = self._coordinates(observation)
             self._tree = cKDTree(coords, boxsize=box)
@@ -191,7 +211,8 @@ class TheoryTrust:
         least ``e_gate`` (then every neighbourhood's mean is too), or the terminal factor 0."""
         if not len(self.errors):
             return self.prior_trust == 0
-        return bool(self.errors.min() >= self.max_error) or self.terminal == 0
+        # a mean residual can be small where every residual is large: no such shortcut for "bias"
+        return (self.measure == "error" and bool(self.errors.min() >= self.max_error)) or self.terminal == 0
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         if observation.ndim < 1:
@@ -202,7 +223,8 @@ class TheoryTrust:
         k = min(self.neighbours, len(self.errors))
         coords = self._coordinates(observation.reshape(-1, observation.shape[-1]))[0]
         nearest = torch.from_numpy(self._tree.query(coords, k=k)[1].reshape(len(coords), k))
-        trust = trust_from_errors(self.errors[nearest], self.max_error, self.full_trust_error) * self.terminal
+        errors = self.errors[nearest] if self.measure == "error" else residual_error(self.residuals[nearest].mean(1))
+        trust = trust_from_errors(errors, self.max_error, self.full_trust_error) * self.terminal
         return trust.reshape(*lead, 1).to(observation.dtype).to(observation.device)
 
 

@@ -65,6 +65,7 @@ def test_the_default_config_passes(tmp_path):
         ("planner=gated planner.trust_error=0.05", "planner.trust_error must be a finite number > 0.05, got 0.05"),
         ("planner=gated planner.trust_neighbours=0", "planner.trust_neighbours must be an integer >= 1"),
         ("planner=gated planner.prior_trust=1.5", "planner.prior_trust must be a finite number in [0, 1], got 1.5"),
+        ("planner=gated planner.trust_measure=variance", "planner.trust_measure must be one of ('error', 'bias')"),
         (
             "planner=gated planner.terminal_trust_error=0.4 planner.terminal_full_trust_error=0.5",
             "planner.terminal_trust_error must be a finite number > 0.5, got 0.4",

@@ -162,6 +162,39 @@ def test_the_prior_trust_holds_until_the_theory_is_measured():
             TheoryTrust(explain, prior_trust=bad, **args)
 
 
+def test_the_bias_measure_lets_zero_mean_noise_average_out_and_keeps_a_bias():
+    from ebnn_rl.functional import prediction_error, prediction_residual, residual_error
+
+    states = torch.tensor([[0.5, 0.0], [0.55, 0.0], [-0.5, 0.0], [-0.55, 0.0]])
+    actions = torch.tensor([1, 1, 1, 1])
+
+    def noisy_right_biased_left(obs, action):
+        # right of 0 the outcome is off by +0.3 and −0.3 in y (mean 0: noise), left by +0.3 twice (a bias)
+        nxt, reward = dynamics(obs, action)
+        sign = torch.tensor([1.0, -1.0, 1.0, 1.0])[: len(obs), None]
+        return nxt + sign * torch.tensor([0.0, 0.3]), reward
+
+    explain, data = explained(noisy_right_biased_left, states, actions)
+    args = dict(max_error=0.6, neighbours=2)
+    error, bias = TheoryTrust(explain, **args).fit(data), TheoryTrust(explain, measure="bias", **args).fit(data)
+    probe = torch.tensor([[0.52, 0.0], [-0.52, 0.0]])
+    assert torch.allclose(error(probe), torch.tensor([[0.5], [0.5]]))  # 1 − 0.3 / 0.6 on both sides
+    assert torch.allclose(bias(probe), torch.tensor([[1.0], [0.5]]))  # the noise gone, the bias kept
+    assert torch.equal(bias.errors, error.errors)  # the steps' own errors are E2's either way
+    assert not bias.trusts_nothing()
+    # the residual: golden values, and its E2 error is prediction_error's
+    step = (torch.tensor([[1.0, 2.0]]), torch.tensor([[1.5, 1.0]]), torch.tensor([[0.2]]), torch.tensor([[1.0]]))
+    scales = dict(state_scale=torch.tensor([0.5, 2.0]), reward_scale=0.4)
+    rho = prediction_residual(*step, **scales)
+    assert torch.allclose(rho, torch.tensor([[-1.0, 0.5, -2.0]]))
+    e = prediction_error(*step, **scales)
+    assert torch.allclose(residual_error(rho), e) and torch.allclose(e, torch.tensor([[5**0.5 / 2 + 2.0]]))
+    with pytest.raises(ValueError, match="residual"):
+        residual_error(torch.zeros(3, 1))
+    with pytest.raises(ValueError, match="measure"):
+        TheoryTrust(explain, measure="variance", **args)
+
+
 def test_with_a_perfect_theory_the_gated_policy_acts_as_lookahead():
     states = grid()
     explain, data = explained(dynamics, states, torch.arange(len(states)) % A)

@@ -270,11 +270,12 @@ def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(t
 def test_a_gated_planner_trusting_nothing_is_ebnn_exactly(local_run, tmp_path, theory_dir):
     # no step's error is below e_gate: c = 0 everywhere, the lookahead is never asked and Dyna
     # draws nothing, so the run (random numbers included) is the plain EBNN run
-    # (and the prior trust 0: nothing is acted on before it is measured)
+    # (the prior trust 0: nothing is acted on before it is measured; the error measure, whose
+    # trusts_nothing() sees it: a mean residual may be small where every step's error is large)
     run = tmp_path / "gated_nothing"
     nothing = ["planner=gated", "planner.full_trust_error=0", "planner.trust_error=1e-12"]
     train(run, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20", *nothing,
-          "planner.prior_trust=0")  # fmt: skip
+          "planner.prior_trust=0", "planner.trust_measure=error")  # fmt: skip
     assert without_wall_time(metrics(run)) == without_wall_time(metrics(local_run))
 
 

@@ -133,6 +133,7 @@ def make_trust(cfg: DictConfig, explain: Compose) -> TheoryTrust | None:
         terminal_max_error=c.get("terminal_trust_error"),
         terminal_full_trust_error=c.get("terminal_full_trust_error", 0.0),
         prior_trust=c.prior_trust,
+        measure=c.trust_measure,
     )
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from ebnn_rl.gating import MEASURES
 from ebnn_rl.transforms import WEIGHTINGS
 from envs import navigation
 from envs.navigation import OBS_DIM
@@ -166,6 +167,7 @@ def _check_planner(c: _Checker) -> int | None:
         c.number("planner.dyna_terminal_reward", 0, open_low=True)
         c.integer("planner.trust_neighbours", 1)
         c.number("planner.prior_trust", 0, 1)
+        c.choice("planner.trust_measure", MEASURES)
         c.positive_vector("planner.trust_scale", OBS_DIM)
         c.number("planner.full_trust_error", 0)
         full = c.get("planner.full_trust_error")

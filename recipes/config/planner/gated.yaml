@@ -26,3 +26,7 @@ terminal_full_trust_error: 0.5
 # (0.863 against 0.789 at 0; 0.5 and 1 gave identical runs: before any training the learned Q is flat,
 # so any c₀ > 0 acts as the lookahead).
 prior_trust: 0.5
+# ē(s): "error", the neighbours' mean E2 error (noise in the outcomes counts as the theory's error), or
+# "bias", the E2 error of their mean signed residual (the theory's mean prediction: zero-mean noise
+# averages out, a bias does not). Kept "bias" by sweep/tune_gated_measure.yaml (0.872 against 0.863).
+trust_measure: bias

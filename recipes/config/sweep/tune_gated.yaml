@@ -22,6 +22,7 @@ weighting: lob
 planner:
   terminal_trust_error: null   # this step tunes the per-state trust alone; the terminal factor is the next step
   prior_trust: 0.0             # and the prior trust the third (sweep/tune_gated_prior.yaml)
+  trust_measure: error         # and the measure the fourth (sweep/tune_gated_measure.yaml)
 hydra:
   sweep:
     dir: multirun/tune_gated

@@ -9,6 +9,7 @@ defaults:
   - tune_gated
 planner:
   terminal_trust_error: 1.0   # the factor on again, as the second step kept it
+  trust_measure: error        # (sweep/tune_gated.yaml's: the fourth step tunes it)
 hydra:
   sweep:
     dir: multirun/tune_gated_prior

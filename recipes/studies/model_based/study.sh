@@ -11,7 +11,8 @@
 #      the inductive learner, Dyna and lookahead on the weakest and the best of them;
 #   4. the gated learner (issue 27): its trust tuned (sweep/tune_gated.yaml, as the planners were),
 #      then its terminal factor (sweep/tune_gated_terminal.yaml, with the trust kept), then its prior
-#      trust (sweep/tune_gated_prior.yaml, with both kept), then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
+#      trust (sweep/tune_gated_prior.yaml), then its measure (sweep/tune_gated_measure.yaml), each with
+#      the earlier steps' kept settings, then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
 #      both ends; beside it EBNN (LOB*) driven by Dyna and by the lookahead alone;
 #   5. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
 # The Fig. 4 study (recipes/studies/fig4/study.sh) must have run first: its sweep is read, not rerun.
@@ -69,6 +70,12 @@ fi
 gate="$gate $(kept "$out/tune_gated_prior")"
 # shellcheck disable=SC2086
 if step gated; then
+  clock "kept: $gate; the gated learner: tuning its measure"
+  train +sweep=tune_gated_measure $gate hydra.sweep.dir="$out/tune_gated_measure"
+fi
+gate="$gate $(kept "$out/tune_gated_measure")"
+# shellcheck disable=SC2086
+if step gated; then
   clock "kept: $gate; the gated learner and EBNN driven by each planner"
   train +sweep=mb_gated $gate hydra.sweep.dir="$out/model_based"
   train +sweep=mb_gated_ends $gate hydra.sweep.dir="$out/model_based"
@@ -80,6 +87,6 @@ fi
 if step report; then
   clock "report"
   python recipes/studies/model_based/report.py fig4_dirs="[$out/fig4]" sweep_dirs="[$out/model_based]" \
-    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead,$out/tune_gated,$out/tune_gated_terminal,$out/tune_gated_prior]" "$@"
+    noisy_dirs="[$out/model_based_noisy]" tuning_dirs="[$out/tune_dyna,$out/tune_lookahead,$out/tune_gated,$out/tune_gated_terminal,$out/tune_gated_prior,$out/tune_gated_measure]" "$@"
 fi
 clock "done"

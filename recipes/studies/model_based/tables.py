@@ -211,7 +211,7 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
         neighbours=planner["trust_neighbours"], feature_scale=torch.tensor(planner["trust_scale"]),
         terminal_max_error=planner.get("terminal_trust_error"),
         terminal_full_trust_error=planner.get("terminal_full_trust_error", 0.0),
-        prior_trust=planner.get("prior_trust", 0.0),
+        prior_trust=planner.get("prior_trust", 0.0), measure=planner.get("trust_measure", "error"),
     ).fit(replay)  # fmt: skip
     return trust.errors.numpy(), trust(replay["observation"]).reshape(-1).double().numpy()
 
