@@ -10,7 +10,9 @@ slopes by LOB*. Here the same measurement, the theory's error on the agent's own
   see it); optionally times a global factor ``c_T`` from the reward head's error on every
   terminal step seen (:func:`terminal_trust`), since those rare steps are seldom among a state's
   neighbours but are what a lookahead's values rest on; before anything is measured the trust
-  is a prior ``c₀`` (``prior_trust``);
+  is a prior ``c₀`` (``prior_trust``); with ``measure="bias"`` ``ē(s)`` is the error of the
+  neighbours' mean residual instead, so that noise in the outcomes is not counted as the
+  theory's error;
 * :class:`GatedPolicy`: acts on ``c(s) Q_n(s, ·) + (1 − c(s)) Q(s, ·)``, the depth-``n``
   lookahead where the theory is trusted and the learned Q where it is not;
 * :class:`~ebnn_rl.planning.DynaImagination` with ``trust=``: each imagined rollout is kept with
@@ -208,7 +210,8 @@ class TheoryTrust:
 
     def trusts_nothing(self) -> bool:
         """Whether ``c = 0`` at every state: no step fitted and a prior of 0, every step's error at
-        least ``e_gate`` (then every neighbourhood's mean is too), or the terminal factor 0."""
+        least ``e_gate`` (measure ``"error"``: then every neighbourhood's mean is too), or the
+        terminal factor 0."""
         if not len(self.errors):
             return self.prior_trust == 0
         # a mean residual can be small where every residual is large: no such shortcut for "bias"
