@@ -92,3 +92,22 @@ def test_every_problem_is_reported_at_once(tmp_path):
     with pytest.raises(ValueError) as error:
         check_config(config("gamma=2", "replay.capacity=0", "evaluation.test_starts=0", tmp_path=tmp_path))
     assert str(error.value).count("\n  ") == 3
+
+
+def test_each_learners_defaults_are_what_the_fig4_tuning_kept(tmp_path):
+    # main: learner/mlp.yaml kept slope_coef 1.0 where the tuning kept 0.1; the Fig. 4 study passed
+    # 0.1 on its command line, so every other recipe (the model-based study's neural EBNN and gated
+    # runs, a user's `learner=mlp`) ran an untuned EBNN silently
+    import re
+
+    from omegaconf import OmegaConf
+
+    summary = (CONFIG.parents[1] / "recipes" / "results" / "summary.md").read_text()
+    sections = re.findall(r"^### (\w+), weighting=\w+: ([^(]+) \(.*?\n\n\|.*?\n\|.*?\n((?:\|.*\n)+)", summary, re.M)
+    assert len(sections) == 4  # e_max; the inductive neighbours and ridge; the neural slope weight; its lr
+    for learner, keys, rows in sections:
+        (kept,) = [row for row in rows.splitlines() if row.rstrip().endswith("| yes |")]
+        values = [cell.strip() for cell in kept.strip("|").split("|")]
+        cfg = config(f"learner={learner}", tmp_path=tmp_path)
+        for key, value in zip(keys.split(", "), values):
+            assert float(OmegaConf.select(cfg, key)) == float(value), f"{learner}: {key} is not the kept {value}"

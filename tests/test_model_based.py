@@ -113,15 +113,23 @@ def test_planners_driving_ebnn_and_the_gated_learner_are_their_own_methods_again
     assert [M.label(m) for m in ("gated+lob", "dyna+lob", "lookahead")] == ["gated (LOB*)", "EBNN + Dyna", "lookahead"]
 
 
+def gated_run(folder, planner, replay, **kwargs):
+    """A gated run's folder: its config with the explainer's scales (the trust's metric) and a
+    final checkpoint holding ``replay``."""
+    import torch
+
+    write_run(folder, planner=planner, success=ramp(10), **kwargs)
+    explain = {"max_prediction_error": 4.0, "state_scale": [1.0] * 4, "reward_scale": 1.0}
+    path = folder / ".hydra" / "config.yaml"
+    path.write_text(path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
+    torch.save({"replay": replay}, folder / "checkpoint.pt")
+
+
 def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
     import torch
     from tensordict import TensorDict
 
     planner = {**GATED, "trust_neighbours": 1, "trust_scale": [1.0] * 4}
-    explain = {"max_prediction_error": 4.0, "state_scale": [1.0] * 4, "reward_scale": 1.0}
-    write_run(tmp_path / "g", planner=planner, success=ramp(10))
-    cfg_path = tmp_path / "g" / ".hydra" / "config.yaml"
-    cfg_path.write_text(cfg_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
     obs = torch.tensor([[1.0, 0.0, 1.0, 0.0], [3.0, 0.0, 1.0, 0.0], [5.0, 0.0, 1.0, 0.0]])
     off = torch.tensor([[0.0, 0, 0, 0], [0.2, 0, 0, 0], [9.0, 0, 0, 0]])  # the last one imagined: left out
     replay = TensorDict(
@@ -130,7 +138,7 @@ def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
                         batch_size=[3]),
         dyna=TensorDict(imagined=torch.tensor([False, False, True]), batch_size=[3]), batch_size=[3],
     )  # fmt: skip
-    torch.save({"replay": replay}, tmp_path / "g" / "checkpoint.pt")
+    gated_run(tmp_path / "g", planner, replay)
     (run,) = R.load_runs([tmp_path / "g"])
     error, trust = M.trust_on_visited(run)
     np.testing.assert_allclose(error, [0.0, 0.3], atol=1e-6)  # ‖0.2‖ + |0.1|
@@ -140,26 +148,33 @@ def test_the_trust_on_visited_states_reads_a_gated_runs_real_steps(tmp_path):
     # a run with the terminal factor: its steps' trust is times c_T (here the terminal step's reward
     # error 0.75 against e_T 1 and e_T,full 0.5: c_T = 0.5)
     terminal = {**planner, "terminal_trust_error": 1.0, "terminal_full_trust_error": 0.5}
-    write_run(tmp_path / "t", planner=terminal, success=ramp(10))
-    t_path = tmp_path / "t" / ".hydra" / "config.yaml"
-    t_path.write_text(t_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
     replay["next", "terminated"] = torch.tensor([[False], [True], [False]])
     replay["next", "reward"] = torch.tensor([[0.0], [0.85], [0.0]])  # r̂ 0.1 at the terminal step: error 0.75
-    torch.save({"replay": replay}, tmp_path / "t" / "checkpoint.pt")
+    gated_run(tmp_path / "t", terminal, replay)
     (run,) = R.load_runs([tmp_path / "t"])
     assert run.settings["planner"]["terminal_trust_error"] == 1.0
     _, trust = M.trust_on_visited(run)
     assert trust[0] == pytest.approx(0.5)
     # one noise level a figure: a noisy run's panel says so, mixed levels are refused
-    write_run(tmp_path / "n", planner=planner, noise=0.2, success=ramp(10))
-    n_path = tmp_path / "n" / ".hydra" / "config.yaml"
-    n_path.write_text(n_path.read_text() + "explain:\n" + "".join(f"  {k}: {v}\n" for k, v in explain.items()))
-    torch.save({"replay": replay}, tmp_path / "n" / "checkpoint.pt")
+    gated_run(tmp_path / "n", planner, replay, noise=0.2)
     (noisy,) = R.load_runs([tmp_path / "n"])
     M.plot_trust([noisy], tmp_path / "trust_noisy.png")
     assert (tmp_path / "trust_noisy.png").stat().st_size > 5_000
     with pytest.raises(ValueError, match="one actuation noise level"):
         M.plot_trust([run, noisy], tmp_path / "mixed.png")
+    # seven theories: two rows of at most TRUST_COLUMNS panels, not one row seven panels wide
+    sizes = (5, 13, 32, 80, 202, 510, 1286)
+    for size in sizes:
+        gated_run(tmp_path / f"s{size}", planner, replay, theory_size=size)
+    M.plot_trust(R.load_runs([tmp_path / f"s{size}" for size in sizes]), tmp_path / "nine.png")
+    height, width = plt_image_size(tmp_path / "nine.png")
+    assert M.TRUST_COLUMNS == 5 and 2.4 < width / height < 3.0  # 5 × 3.2 wide, 2 × 3.0 high: 2.67
+
+
+def plt_image_size(path) -> tuple[int, int]:
+    from matplotlib import image
+
+    return image.imread(path).shape[:2]
 
 
 def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_path):
@@ -185,3 +200,20 @@ def test_no_planning_depths_load_no_theory():
     from recipes.studies.model_based.report import _planning_table
 
     assert _planning_table({0.0: planning}, {}) == [""]  # and the report has no empty section for it
+
+
+def test_the_report_says_which_tuning_folders_it_could_not_read(study, tmp_path):
+    from omegaconf import OmegaConf
+
+    from recipes.studies.model_based.report import _report
+
+    runs = R.load_runs(list(study))
+    groups = R.group(runs, key=M.condition, sort=True)
+    table = M.rows(groups, window=1, reps=200)
+    cfg = OmegaConf.create({"reps": 200, "sweep_dirs": [str(study[1])], "noisy_dirs": [],
+                            "tuning_dirs": [str(study[1]), str(tmp_path / "gone")]})  # fmt: skip
+    errors = {0.0: {5: 0.2, 8192: 0.01}, 0.2: {8192: 0.05}}
+    lines = _report(cfg, groups, table, errors, {0.0: {}}, (0, 0))
+    gone = lines.index(f"## Tuning: {tmp_path / 'gone'}")
+    assert lines[gone + 2].startswith("Not found here")  # a step whose runs are missing is named, not dropped
+    assert f"## Tuning: {study[1]}" in lines

@@ -90,6 +90,9 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
     for sweep in cfg.tuning_dirs:
         if Path(sweep).exists():
             lines += ["", f"## Tuning: {sweep}", *R.tuning_table(R.load_runs([sweep]))]
+        else:  # said, not skipped: a reader must not take a missing step for an untuned method
+            missing = "Not found here: its table is in the earlier report that read its runs (see PROVENANCE.md)."
+            lines += ["", f"## Tuning: {sweep}", "", missing]
     return lines
 
 

@@ -12,8 +12,9 @@
 #   4. the gated learner (issue 27): its trust tuned (sweep/tune_gated.yaml, as the planners were),
 #      then its terminal factor (sweep/tune_gated_terminal.yaml, with the trust kept), then its prior
 #      trust (sweep/tune_gated_prior.yaml), then its measure (sweep/tune_gated_measure.yaml), each with
-#      the earlier steps' kept settings, then all nine theories (10 seeds at the ends, 5 between), the noisy ends and the neural Q at
-#      both ends; beside it EBNN (LOB*) driven by Dyna and by the lookahead alone;
+#      the earlier steps' kept settings, then all nine theories (10 seeds at the ends, 5 between), the noisy ends (10 seeds) and the neural Q
+#      at both ends (10 seeds); beside it EBNN (LOB*) driven by Dyna and by the lookahead alone
+#      (both learners);
 #   5. the report: python recipes/studies/model_based/report.py (recipes/results/model_based.{md,png}).
 # The Fig. 4 study (recipes/studies/fig4/study.sh) must have run first: its sweep is read, not rerun.
 #   bash recipes/studies/model_based/study.sh results_dir=recipes/results overwrite=true
@@ -82,7 +83,9 @@ if step gated; then
   train +sweep=mb_dyna weighting=lob $dyna hydra.sweep.dir="$out/model_based"
   train +sweep=mb_lookahead weighting=lob $look hydra.sweep.dir="$out/model_based"
   train +sweep=mb_noisy planner=gated weighting=lob seed='range(10)' $gate hydra.sweep.dir="$out/model_based_noisy"
-  train +sweep=mb_mlp planner=gated weighting=lob $gate hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_mlp planner=gated weighting=lob seed='range(10)' $gate hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_mlp planner=dyna weighting=lob $dyna hydra.sweep.dir="$out/model_based"
+  train +sweep=mb_mlp planner=lookahead weighting=lob $look hydra.sweep.dir="$out/model_based"
 fi
 if step report; then
   clock "report"

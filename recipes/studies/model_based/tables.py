@@ -29,6 +29,7 @@ LABELS = {
 }
 PLANNED = ("dyna", "lookahead", "dyna+lob", "lookahead+lob", "gated+lob")  # methods with a planner's settings
 RIVALS = ("lob", "dyna", "lookahead", "dyna+lob", "lookahead+lob")  # what the gated learner must match at each theory
+TRUST_COLUMNS = 5  # plot_trust's panels per row (nine theories: two rows)
 PHASES = ("collect", "explain", "trust", "imagine", "replay", "evaluate")
 
 
@@ -217,16 +218,20 @@ def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plot_trust(runs: list[R.Run], path: Path) -> None:
-    """Per theory (one panel each), the gated runs' visited states: the trust ``c(s_t)`` against
-    the theory's true error ``e_t`` on the step taken there, with the trust's ramp
-    (``e_full``, ``e_gate``) marked. Runs of one noise level (its title says which)."""
+    """Per theory (one panel each, ``TRUST_COLUMNS`` a row), the gated runs' visited states: the
+    trust ``c(s_t)`` against the theory's true error ``e_t`` on the step taken there, with the
+    trust's ramp (``e_full``, ``e_gate``) marked. Runs of one noise level (its title says which)."""
     if len({noise(r) for r in runs}) > 1:
         raise ValueError("plot_trust takes the runs of one actuation noise level; plot each level apart")
     plt = pyplot()
 
     sizes = sorted({r.theory_size for r in runs})
-    fig, axes = plt.subplots(1, len(sizes), figsize=(3.2 * len(sizes), 3.0), squeeze=False, sharey=True)
-    for ax, size in zip(axes[0], sizes):
+    cols = min(len(sizes), TRUST_COLUMNS)
+    rows = -(-len(sizes) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.0 * rows), squeeze=False, sharey=True)
+    for ax in axes.flat[len(sizes) :]:  # a last row not filled
+        ax.set_visible(False)
+    for ax, size in zip(axes.flat, sizes):
         for i, run in enumerate(r for r in runs if r.theory_size == size):
             error, trust = trust_on_visited(run)
             ax.scatter(np.maximum(error, 1e-4), trust, s=3, alpha=0.3, color=f"C{i % 10}", lw=0)
@@ -238,7 +243,8 @@ def plot_trust(runs: list[R.Run], path: Path) -> None:
         ax.set_title(f"theory {size}/action" + (f", actuation noise {level:g}" if level else ""), fontsize=9)
         ax.set_xlabel("true error of the step taken (E2)")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("trust c(s) of its state")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("trust c(s) of its state")
     fig.tight_layout()
     save_figure(fig, path)
 
