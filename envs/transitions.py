@@ -60,7 +60,7 @@ CONTINUOUS_TASKS = ("navigation", "point_mass")  # the real-valued-action tasks 
 
 
 def collect_continuous_transitions(
-    n: int, seed: int = 0, *, stream: str = "train", task: str = "navigation", **task_kwargs
+    n: int, seed: int = 0, *, stream: str = "train", task: str = "navigation", frame_skip: int = 1, **task_kwargs
 ) -> TensorDict:
     """``n`` transitions of a real-valued-action task, each from an independent random state
     with an action drawn uniformly from ``[−1, 1]²``, for training a
@@ -70,9 +70,10 @@ def collect_continuous_transitions(
     starts uniform over the free arena outside the goal; ``task="point_mass"``: dm_control's
     ``point_mass`` ``easy``, positions uniform in ``[−0.29, 0.29]²`` and velocities in
     ``[−0.5, 0.5]²``, observation ``(position, velocity)`` as TorchRL's ``DMControlEnv`` gives it
-    (its two entries concatenated). Returns a flat TensorDict ``[n]``: ``observation [n, 4]``,
-    ``action [n, 2]``, ``("next", "observation" / "reward" / "terminated")``; ``stream`` as in
-    :func:`collect_transitions`.
+    (its two entries concatenated); ``frame_skip`` repeats each action that many control steps
+    and sums their rewards, as TorchRL's ``DMControlEnv(frame_skip=...)`` does. Returns a flat
+    TensorDict ``[n]``: ``observation [n, 4]``, ``action [n, 2]``, ``("next", "observation" /
+    "reward" / "terminated")``; ``stream`` as in :func:`collect_transitions`.
     """
     if n <= 0:
         raise ValueError(f"n must be positive, got {n}")
@@ -80,6 +81,8 @@ def collect_continuous_transitions(
         raise ValueError(f"stream must be one of {sorted(_STREAMS)}, got {stream!r}")
     if task not in CONTINUOUS_TASKS:
         raise ValueError(f"task must be one of {CONTINUOUS_TASKS}, got {task!r}")
+    if int(frame_skip) != frame_skip or frame_skip < 1 or (task == "navigation" and frame_skip != 1):
+        raise ValueError(f"frame_skip must be a positive integer (1 on navigation), got {frame_skip!r}")
     random = np.random.RandomState(np.random.SeedSequence([seed, _STREAMS[stream], 28]).generate_state(1))
     if task == "navigation":
         env = navigation.reach_continuous(random=random, **task_kwargs)
@@ -101,12 +104,12 @@ def collect_continuous_transitions(
                 env.physics.data.qvel[:] = random.uniform(-0.5, 0.5, size=2)
             first = env._task.get_observation(env.physics), None
         action = random.uniform(-1.0, 1.0, size=2)
-        step = env.step(action)
+        step, reward = _repeat(env, action, int(frame_skip))
         obs = first.observation if task == "navigation" else first[0]
         rows["observation"].append(_flat_observation(obs))
         rows["action"].append(action)
         rows["next_observation"].append(_flat_observation(step.observation))
-        rows["reward"].append([step.reward])
+        rows["reward"].append([reward])
         rows["terminated"].append([step.last() and step.discount == 0])
     as_tensor = {k: torch.as_tensor(np.asarray(v), dtype=torch.bool if k == "terminated" else torch.float32)
                  for k, v in rows.items()}  # fmt: skip
@@ -116,6 +119,18 @@ def collect_continuous_transitions(
                   "terminated": as_tensor["terminated"]}},
         batch_size=[n],
     )  # fmt: skip
+
+
+def _repeat(env, action, frame_skip: int):
+    """``action`` for ``frame_skip`` control steps (fewer where the episode ends): the last step
+    and the summed reward."""
+    reward = 0.0
+    for _ in range(frame_skip):
+        step = env.step(action)
+        reward += step.reward
+        if step.last():
+            break
+    return step, reward
 
 
 def _flat_observation(observation) -> np.ndarray:

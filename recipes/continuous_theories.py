@@ -23,7 +23,7 @@ from recipes.outputs import pyplot, save_figure
 HELD_OUT = 2000  # transitions of the held-out stream, for the errors only
 
 
-def theory_path(theory_dir, task: str, size: int, hidden, steps: int, prior: float) -> Path:
+def theory_path(theory_dir, task: str, size: int, hidden, steps: int, prior: float, frame_skip: int = 1) -> Path:
     """``<dir>/<task>_<size>_<hash>.pt``, the hash over the task and the training settings."""
     settings = {
         "task": task,
@@ -32,31 +32,37 @@ def theory_path(theory_dir, task: str, size: int, hidden, steps: int, prior: flo
         "steps": int(steps),
         "prior": float(prior),
     }
+    if frame_skip != 1:  # the theories of one control step keep their files
+        settings["frame_skip"] = int(frame_skip)
     digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return Path(theory_dir) / f"{task}_{size}_{digest}.pt"
 
 
-def load_theory(theory_dir, task: str, size: int, hidden, steps: int, prior: float) -> StateActionModel:
-    """The theory trained on ``size`` transitions of ``task``, trained (and saved) first when missing;
-    its held-out errors in ``metadata["held_out"]``."""
+def load_theory(
+    theory_dir, task: str, size: int, hidden, steps: int, prior: float, frame_skip: int = 1
+) -> StateActionModel:
+    """The theory trained on ``size`` transitions of ``task`` (each ``frame_skip`` control steps
+    of one action), trained (and saved) first when missing; its held-out errors in
+    ``metadata["held_out"]``."""
     if task not in CONTINUOUS_TASKS:
         raise ValueError(f"task must be one of {CONTINUOUS_TASKS}, got {task!r}")
-    path = theory_path(theory_dir, task, size, hidden, steps, prior)
+    path = theory_path(theory_dir, task, size, hidden, steps, prior, frame_skip)
     if path.exists():
         return StateActionModel.load(path)
     start = time.perf_counter()
     model = StateActionModel(4, 2, [int(h) for h in hidden], angle_dims=ANGLE_DIMS if task == "navigation" else ())
-    model.fit(collect_continuous_transitions(int(size), task=task), steps=int(steps), prior=float(prior))
-    model.metadata.update(task=task, size=int(size), steps=int(steps), prior=float(prior),
-                          held_out=model.evaluate(held_out(task)),
+    data = collect_continuous_transitions(int(size), task=task, frame_skip=frame_skip)
+    model.fit(data, steps=int(steps), prior=float(prior))
+    model.metadata.update(task=task, size=int(size), steps=int(steps), prior=float(prior), frame_skip=int(frame_skip),
+                          held_out=model.evaluate(held_out(task, frame_skip)),
                           fit_seconds=time.perf_counter() - start)  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model
 
 
-def held_out(task: str):
-    return collect_continuous_transitions(HELD_OUT, stream="held_out", task=task)
+def held_out(task: str, frame_skip: int = 1):
+    return collect_continuous_transitions(HELD_OUT, stream="held_out", task=task, frame_skip=frame_skip)
 
 
 def write_fig3c(task: str, models: list[StateActionModel], out) -> tuple[Path, Path]:
@@ -65,7 +71,9 @@ def write_fig3c(task: str, models: list[StateActionModel], out) -> tuple[Path, P
     out.mkdir(parents=True, exist_ok=True)
     rows = [{"transitions": m.metadata["size"], "state_error": m.metadata["held_out"]["state"],
              "reward_error": m.metadata["held_out"]["reward"]} for m in models]  # fmt: skip
-    csv_path, png_path = out / f"continuous_fig3c_{task}.csv", out / f"continuous_fig3c_{task}.png"
+    skip = models[0].metadata.get("frame_skip", 1)
+    name = task if skip == 1 else f"{task}_frame_skip_{skip}"
+    csv_path, png_path = out / f"continuous_fig3c_{name}.csv", out / f"continuous_fig3c_{name}.png"
     with atomic_write(csv_path, newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]))
         writer.writeheader()
@@ -77,7 +85,8 @@ def write_fig3c(task: str, models: list[StateActionModel], out) -> tuple[Path, P
     ax.loglog(sizes, [max(r["reward_error"], 1e-12) for r in rows], "s-", label="reward (mean sq. error)")
     ax.set_xlabel("training transitions")
     ax.set_ylabel(f"held-out error ({HELD_OUT} transitions)")
-    ax.set_title(f"{task}: the theory M(s, a) against its data")
+    ax.set_title(f"{task}{'' if skip == 1 else f', frame skip {skip}'}: the theory M(s, a) against its data",
+                 **({} if skip == 1 else {"fontsize": 9}))  # fmt: skip
     ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, png_path)
@@ -91,10 +100,12 @@ def main(argv=None) -> None:
     parser.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--prior", type=float, default=1.0)
+    parser.add_argument("--frame-skip", type=int, default=1, help="point_mass: control steps per action")
     parser.add_argument("--dir", default=str(Path.home() / ".cache" / "ebnn_rl" / "continuous_theories"))
     parser.add_argument("--out", default="recipes/results")
     args = parser.parse_args(argv)
-    models = [load_theory(args.dir, args.task, n, args.hidden, args.steps, args.prior) for n in sorted(args.sizes)]
+    models = [load_theory(args.dir, args.task, n, args.hidden, args.steps, args.prior, args.frame_skip)
+              for n in sorted(args.sizes)]  # fmt: skip
     for m in models:
         print(f"{args.task} {m.metadata['size']:>6}: state {m.metadata['held_out']['state']:.2e}, "
               f"reward {m.metadata['held_out']['reward']:.2e}, {m.metadata['fit_seconds']:.0f} s")  # fmt: skip

@@ -7,7 +7,8 @@ held until they end, then explained and weighted whole) and ``EBNNTD3Loss`` for 
 Dyna-TD3 (imagined transitions through the same theory) and with ``mage.enabled=true`` the MAGE
 critic (the TD error's action gradient through the theory), the issue's baselines.
 
-    python recipes/td3_ebnn.py [ebnn.enabled=false [dyna.enabled=true | mage.enabled=true]] [env.name=point_mass]
+    python recipes/td3_ebnn.py [ebnn.enabled=false [dyna.enabled=true | mage.enabled=true]]
+        [env.name=point_mass env.frame_skip=8]
 """
 
 from __future__ import annotations
@@ -44,14 +45,17 @@ ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
 def make_env(cfg: DictConfig, seed: int) -> TransformedEnv:
     """The task with ``observation [4]`` float32, float32 actions in ``[−1, 1]²``, episode returns
-    and step counts (TorchRL's ``RewardSum`` / ``StepCounter``, as the TD3 recipe logs them)."""
+    and step counts (TorchRL's ``RewardSum`` / ``StepCounter``, as the TD3 recipe logs them);
+    point_mass's actions each repeated ``env.frame_skip`` control steps, their rewards summed."""
+    if cfg.env.frame_skip != 1 and cfg.env.name != "point_mass":
+        raise ValueError(f"env.frame_skip repeats point_mass's actions; navigation takes 1, got {cfg.env.frame_skip}")
     if cfg.env.name == "navigation":
         steps = {} if cfg.env.max_episode_steps is None else {"step_limit": cfg.env.max_episode_steps}
         env = TransformedEnv(
             make_navigation_env(seed=seed, continuous=True, **steps), DoubleToFloat(in_keys_inv=["action"])
         )
     elif cfg.env.name == "point_mass":
-        env = TransformedEnv(DMControlEnv("point_mass", "easy"))
+        env = TransformedEnv(DMControlEnv("point_mass", "easy", frame_skip=cfg.env.frame_skip))
         env.append_transform(CatTensors(["position", "velocity"], "observation"))
         env.append_transform(DoubleToFloat())
         env.set_seed(seed)
@@ -89,7 +93,7 @@ def load_theory(cfg: DictConfig) -> StateActionModel:  # EBNN (and the baselines
     """The task's theory of ``ebnn.theory_size`` transitions (recipes/continuous_theories.py)."""
     e = cfg.ebnn
     return continuous_theories.load_theory(e.theory_dir, cfg.env.name, e.theory_size, e.theory_hidden, e.theory_steps,
-                                           e.theory_prior)  # fmt: skip
+                                           e.theory_prior, cfg.env.frame_skip)  # fmt: skip
 
 
 KEYS = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "done"), ("next", "terminated"))

@@ -3,6 +3,8 @@ threshold per run, unfinished runs refused."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import yaml
@@ -91,6 +93,13 @@ def test_a_run_that_never_scores_in_the_second_half_is_counted_stalled(tmp_path)
     by = C.load([tmp_path])["TD3"]
     assert [C.stalled(r) for r in sorted(by, key=lambda r: r.seed)] == [True, False]
     assert "| 1 |" in C.report({"TD3": by}, tmp_path / "out", 0.8, reps=50).read_text().splitlines()[2]
+    # point_mass scores returns (to 1,000): a run held below 1% of that never reached the target
+    write(tmp_path / "c", seed=2, scores=(300.0, 2.0, 9.5, 0.1), env={"name": "point_mass"})
+    write(tmp_path / "d", seed=3, scores=(0.0, 0.0, 0.0, 11.0), env={"name": "point_mass"})
+    by = sorted(C.load([tmp_path / "c", tmp_path / "d"])["TD3"], key=lambda r: r.seed)
+    assert [C.stalled(r) for r in by] == [True, False]
+    with pytest.raises(ValueError, match="no best score known for the task 'cartpole'"):
+        C.stalled(dataclasses.replace(by[0], learner="cartpole"))
 
 
 def test_the_action_slopes_part_is_the_full_area_minus_the_ablations(tmp_path):

@@ -354,3 +354,34 @@ def test_a_bad_continuous_action_is_refused(continuous_env, action):
     td = continuous_env.reset()
     with pytest.raises(ValueError, match="continuous"):
         continuous_env.step(td.set("action", torch.tensor(action, dtype=torch.float64)))
+
+
+def test_point_mass_transitions_repeat_each_action_as_torchrls_frame_skip_does():
+    """A theory's training transition of ``frame_skip`` control steps is the step TorchRL's
+    ``DMControlEnv(frame_skip=...)`` takes from the same state: the same next state, the summed reward."""
+    from torchrl.envs import DMControlEnv
+
+    from envs.transitions import collect_continuous_transitions
+
+    data = collect_continuous_transitions(3, seed=1, task="point_mass", frame_skip=8)
+    one = collect_continuous_transitions(3, seed=1, task="point_mass")
+    torch.testing.assert_close(data["observation"], one["observation"])  # the same states and actions drawn
+    env = DMControlEnv("point_mass", "easy", frame_skip=8)
+    for i in range(3):
+        env.reset()
+        with env._env.physics.reset_context():
+            env._env.physics.data.qpos[:] = data["observation"][i, :2].double().numpy()
+            env._env.physics.data.qvel[:] = data["observation"][i, 2:].double().numpy()
+        out = env.step(TensorDict(action=data["action"][i].double()))["next"]
+        nxt = torch.cat([out["position"], out["velocity"]]).float()
+        torch.testing.assert_close(data["next", "observation"][i], nxt, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(data["next", "reward"][i], out["reward"].float(), atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(data["next", "observation"], one["next", "observation"])  # eight steps go further
+
+
+@pytest.mark.parametrize("task, frame_skip", [("navigation", 2), ("point_mass", 0), ("point_mass", 1.5)])
+def test_a_bad_frame_skip_is_refused(task, frame_skip):
+    from envs.transitions import collect_continuous_transitions
+
+    with pytest.raises(ValueError, match="frame_skip"):
+        collect_continuous_transitions(2, task=task, frame_skip=frame_skip)

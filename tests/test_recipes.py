@@ -333,7 +333,10 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
     [
         (["ebnn.enabled=false"], "TD3 on navigation"),  # TorchRL's own TD3, the same loop
         ([], "EBNN-TD3 on navigation"),
-        (["env.name=point_mass", "env.max_episode_steps=100", "ebnn.action_slope_coef=0"], "EBNN-TD3 on point_mass"),
+        (
+            ["env.name=point_mass", "env.max_episode_steps=100", "env.frame_skip=4", "ebnn.action_slope_coef=0"],
+            "EBNN-TD3 on point_mass",
+        ),
         (["ebnn.enabled=false", "dyna.enabled=true", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
         (
             [
@@ -450,3 +453,30 @@ def test_td3_recipe_tunes_on_validation_starts_disjoint_from_the_test_starts():
         eval_starts(cfg("train"))
     with pytest.raises(ValueError, match=r"logger\.eval_episodes must be at most"):
         eval_starts(cfg("test", 101))
+
+
+def test_td3_recipe_repeats_actions_only_on_point_mass():
+    from omegaconf import OmegaConf
+
+    from recipes.td3_ebnn import make_env
+
+    cfg = lambda name: OmegaConf.create({"env": {"name": name, "frame_skip": 4, "max_episode_steps": None}})  # noqa: E731
+    with pytest.raises(ValueError, match=r"env\.frame_skip"):
+        make_env(cfg("navigation"), 0)
+    env = make_env(cfg("point_mass"), 0)
+    steps = env.rollout(1000, break_when_any_done=True)
+    assert len(steps) == 250  # dm_control's 1,000 control steps, four to an action
+
+
+def test_continuous_theories_of_repeated_actions_are_their_own_files_and_fig3c(tmp_path):
+    from recipes.continuous_theories import load_theory, theory_path, write_fig3c
+
+    one = theory_path(tmp_path, "point_mass", 64, [8], 5, 1.0)
+    assert one == theory_path(tmp_path, "point_mass", 64, [8], 5, 1.0, 1)  # one control step: the old file
+    assert theory_path(tmp_path, "point_mass", 64, [8], 5, 1.0, 8) != one
+    model = load_theory(tmp_path, "point_mass", 64, [8], 5, 1.0, 8)
+    assert model.metadata["frame_skip"] == 8 and theory_path(tmp_path, "point_mass", 64, [8], 5, 1.0, 8).exists()
+    assert not one.exists()
+    csv_path, png_path = write_fig3c("point_mass", [model], tmp_path / "out")
+    assert csv_path.name == "continuous_fig3c_point_mass_frame_skip_8.csv" and png_path.exists()
+    assert csv_path.read_text().splitlines()[1].startswith("64,")

@@ -3,14 +3,15 @@
 # two CPU cores: tens of thousands of frames instead of a million.
 #   python recipes/td3_ebnn.py                               # EBNN-TD3 on the continuous navigation task
 #   python recipes/td3_ebnn.py ebnn.enabled=false            # TorchRL's own TD3 (TD3Loss), the same loop
-#   python recipes/td3_ebnn.py env.name=point_mass collector.total_frames=50000   # dm_control's point_mass, easy
+#   python recipes/td3_ebnn.py env.name=point_mass env.frame_skip=8   # dm_control's point_mass, easy (the study's)
 #   python recipes/td3_ebnn.py ebnn.action_slope_coef=0     # the ablation: state slopes only
 #   python recipes/td3_ebnn.py ebnn.enabled=false dyna.enabled=true   # Dyna-TD3; mage.enabled=true: MAGE
 seed: 0
 progress: true                # tqdm's bar over the frames
 env:
   name: navigation            # navigation (envs.navigation.reach_continuous) | point_mass (dm_control, easy)
-  max_episode_steps: null     # null: the task's own (navigation 50, point_mass 1000)
+  max_episode_steps: null     # null: the task's own (navigation 50, point_mass 1000 / frame_skip)
+  frame_skip: 1               # point_mass: each action repeated this many control steps (TorchRL's DMControlEnv)
 
 collector:
   total_frames: 20_000

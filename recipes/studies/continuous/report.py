@@ -88,7 +88,7 @@ def tuning_runs(tune_dir: Path) -> list[R.Run]:
 def tuning_table(tune_root: Path) -> list[str]:
     """Every method's tuning below ``tune_root`` (one folder per method): settings, runs, mean
     validation score, the one kept."""
-    lines = ["", "## Tuning (validation starts)", ""]
+    lines = ["", "## Tuning (navigation: the validation starts; point_mass: the tuning seeds' own episodes)", ""]
     for folder in sorted(p for p in Path(tune_root).iterdir() if p.is_dir()):
         runs = tuning_runs(folder)
         tuned, scores, best = R.setting_scores(runs)
@@ -103,10 +103,17 @@ def tuning_table(tune_root: Path) -> list[str]:
     return lines
 
 
+BEST_SCORE = {"navigation": 1.0, "point_mass": 1000.0}  # success rate; dm_control's return bound
+
+
 def stalled(run: R.Run) -> bool:
-    """A run that scored 0 at every evaluation of the budget's second half: it never started
-    (on navigation, a policy that stopped moving: no collision, no goal; see docs/continuous.md)."""
-    return bool((run.success[len(run.success) // 2 :] == 0).all())
+    """A run that scored at most 1% of its task's best score at every evaluation of the budget's
+    second half: it never started (on navigation, 0 success: a policy that stopped moving, no
+    collision, no goal, see docs/continuous.md; on point_mass a return of at most 10 of 1,000:
+    the mass never held at the target)."""
+    if run.learner not in BEST_SCORE:
+        raise ValueError(f"no best score known for the task {run.learner!r}: one of {sorted(BEST_SCORE)}")
+    return bool((run.success[len(run.success) // 2 :] <= 0.01 * BEST_SCORE[run.learner]).all())
 
 
 def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps: int = 2000, *,

@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# The real-valued-action study of issue 28 on the continuous navigation task: TD3 and EBNN-TD3
-# tuned alike (3 settings x 3 seeds on the validation starts, seeds 100-102, the largest mean
-# validation score kept: TD3's learning rate, then EBNN-TD3's slope coefficient on it), then
-# seeds 0-9 on the test starts: TD3, EBNN-TD3 with the strong (16,384) and the weak (64) theory,
-# and the ablation (state slopes only, strong theory); then the baselines on the strong theory,
-# each tuned alike on the tuned TD3 (3 settings x 3 validation seeds), seeds 0-9: Dyna-TD3
-# (imagined transitions: the real fraction of a batch) and MAGE-TD3 (the TD term's weight);
-# then the report.
-#   bash recipes/studies/continuous/study.sh [STUDY_STEPS="tune runs dyna mage report"] [STUDY_DIR=multirun] [JOBS=2]
+# The real-valued-action study of issue 28, on one task (TASK=navigation, the default, or
+# point_mass): TD3 and EBNN-TD3 tuned alike (3 settings x 3 seeds, seeds 100-102, the largest
+# mean validation score kept: TD3's learning rate, then EBNN-TD3's slope coefficient on it;
+# navigation evaluates them on its validation starts, point_mass on the tuning seeds' own
+# evaluation episodes, disjoint from the reporting seeds'), then seeds 0-9: TD3, EBNN-TD3 with
+# the strong (16,384) and the weak (64) theory, and the ablation (state slopes only, strong
+# theory); then the baselines on the strong theory, each tuned alike on the tuned TD3 (3 settings
+# x 3 tuning seeds), seeds 0-9: Dyna-TD3 (imagined transitions: the real fraction of a batch) and
+# MAGE-TD3 (the TD term's weight); then the report. navigation: 10,000 frames a run; point_mass
+# (dm_control's, each action repeated 8 control steps: 125 actions an episode): 50,000.
+#   [TASK=point_mass] [STUDY_STEPS="tune runs dyna mage report"] [STUDY_DIR=multirun] [JOBS=2] bash recipes/studies/continuous/study.sh
 # A finished run (its folder holds `done`) is skipped when the command is run again; a run
 # killed part-way restarts from its first frame (the TD3 recipe keeps no checkpoint).
 set -euo pipefail
@@ -15,12 +17,23 @@ study_name=continuous
 default_steps="tune runs dyna mage report"
 # shellcheck source=../common.sh
 source "$(dirname "$0")/../common.sh"
-root=$out/continuous
 jobs=${JOBS:-2}
-frames=10000
-common="collector.total_frames=$frames logger.eval_iter=1000 logger.eval_episodes=20"
 strong=16384
 weak=64
+case ${TASK:-navigation} in
+  navigation)  # the first study's folders and grids
+    root=$out/continuous results=recipes/results/continuous
+    common="collector.total_frames=10000 logger.eval_iter=1000 logger.eval_episodes=20"
+    validation=logger.eval_starts=validation
+    lrs="1e-4 3e-4 1e-3" slopes="0.03 0.1 0.3" reals="0.25 0.5 0.75" tds="0.05 0.2 1.0" ;;
+  point_mass)  # TD3 finds the target after ~30k frames where it does (docs/continuous.md): 50k a run;
+    # navigation kept each method's grid edge, so these grids are centred there
+    root=$out/continuous_point_mass results=recipes/results/continuous_point_mass
+    common="env.name=point_mass env.frame_skip=8 collector.total_frames=50000 logger.eval_iter=2500 logger.eval_episodes=10"
+    validation=""  # the tuning seeds' evaluation episodes are their own (no trailing blank: xargs -L would join lines)
+    lrs="3e-4 1e-3 3e-3" slopes="0.1 0.3 1.0" reals="0.1 0.25 0.5" tds="0.2 1.0 5.0" ;;
+  *) echo "TASK must be navigation or point_mass, got ${TASK}" >&2; exit 2 ;;
+esac
 
 # one line per run: its folder, then its overrides
 one() {
@@ -42,15 +55,15 @@ if step tune; then
   # tunes its own slope coefficient, as a user swapping the loss into a tuned recipe would
   clock tune
   for seed in 100 101 102; do
-    for lr in 1e-4 3e-4 1e-3; do
-      echo "$root/tune/td3/lr_$lr/seed_$seed ebnn.enabled=false optim.lr=$lr seed=$seed logger.eval_starts=validation"
+    for lr in $lrs; do
+      echo "$root/tune/td3/lr_$lr/seed_$seed ebnn.enabled=false optim.lr=$lr $validation seed=$seed"
     done
   done | pool
   td3=$(python recipes/studies/continuous/report.py --kept "$root/tune/td3")
   clock "kept for TD3: $td3"
   for seed in 100 101 102; do
-    for c in 0.03 0.1 0.3; do
-      echo "$root/tune/ebnn/slope_$c/seed_$seed ebnn.theory_size=$strong $td3 ebnn.slope_coef=$c seed=$seed logger.eval_starts=validation"
+    for c in $slopes; do
+      echo "$root/tune/ebnn/slope_$c/seed_$seed ebnn.theory_size=$strong $td3 ebnn.slope_coef=$c $validation seed=$seed"
     done
   done | pool
 fi
@@ -82,7 +95,7 @@ baseline() {
   base="ebnn.enabled=false $name.enabled=true ebnn.theory_size=$strong $(python recipes/studies/continuous/report.py --kept "$root/tune/td3")"
   for seed in 100 101 102; do
     for v in "$@"; do
-      echo "$root/tune/$name/${label}_$v/seed_$seed $base $knob=$v seed=$seed logger.eval_starts=validation"
+      echo "$root/tune/$name/${label}_$v/seed_$seed $base $knob=$v $validation seed=$seed"
     done
   done | pool
   kept=$(python recipes/studies/continuous/report.py --kept "$root/tune/$name")
@@ -90,12 +103,14 @@ baseline() {
   for seed in 0 1 2 3 4 5 6 7 8 9; do echo "$root/runs/$name/seed_$seed $base $kept seed=$seed"; done | pool
 }
 
-if step dyna; then baseline dyna real dyna.real_fraction 0.25 0.5 0.75; fi  # the real fraction of a batch
-if step mage; then baseline mage td mage.td_coef 0.05 0.2 1.0; fi            # the TD regulariser's weight
+# shellcheck disable=SC2086  # the grids split into their values
+if step dyna; then baseline dyna real dyna.real_fraction $reals; fi  # the real fraction of a batch
+# shellcheck disable=SC2086
+if step mage; then baseline mage td mage.td_coef $tds; fi            # the TD regulariser's weight
 
 if step report; then
   clock report
-  python recipes/studies/continuous/report.py "$root/runs" --out recipes/results/continuous \
+  python recipes/studies/continuous/report.py "$root/runs" --out "$results" \
     --tuning "$root/tune" --relative-threshold 0.8
 fi
 clock done
