@@ -10,6 +10,7 @@ _WHERE = {
     "ActionModels": "ebnn_rl.models",
     "AngleEncoding": "ebnn_rl.models",
     "EBNNLoss": "ebnn_rl.objectives",
+    "EBNNDDPGLoss": "ebnn_rl.td3",
     "EBNNTD3Loss": "ebnn_rl.td3",
     "LocalQuadraticQ": "ebnn_rl.instance_q",
     "LocalQuadraticReplay": "ebnn_rl.instance_q",

@@ -5,7 +5,8 @@ slopes of that target through the model with respect to the state *and* the acti
 (:func:`ebnn_rl.functional.td_lambda_action_slope_estimate` with ``λ = 0``, TD3's one-step
 target); the actor is TD3's, whose gradient ``∂Q/∂a · ∂π/∂s`` reads the action slope the critic
 was taught. A user's TD3 recipe swaps one class: ``TD3Loss(...)`` becomes
-``EBNNTD3Loss(..., slope_coef=β)``, with the explainer and the weighting on the replay buffer.
+``EBNNTD3Loss(..., slope_coef=β)``, with the explainer and the weighting on the replay buffer;
+a DDPG recipe ``DDPGLoss`` for :class:`EBNNDDPGLoss` (one critic, the same term).
 """
 
 from __future__ import annotations
@@ -15,16 +16,99 @@ import dataclasses
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.objectives import TD3Loss
+from torchrl.objectives import DDPGLoss, TD3Loss
 from torchrl.objectives.value import TD0Estimator
 
 from ebnn_rl import functional as F
 from ebnn_rl import keys
 
-__all__ = ["EBNNTD3Loss", "MAGELoss"]
+__all__ = ["EBNNDDPGLoss", "EBNNTD3Loss", "MAGELoss"]
 
 
-class EBNNTD3Loss(TD3Loss):
+class _ActionSlopes:
+    """E6's slope term for an actor-critic loss: ``slope_coef`` / ``action_slope_coef`` and the
+    keys of the explained transitions (:class:`EBNNTD3Loss`, :class:`EBNNDDPGLoss`). The loss
+    supplies ``_critic_slopes(td) -> ([n, B, d], [n, B, m])`` and
+    ``_target_value(next_td, observation) -> [B, 1]``, its bootstrap."""
+
+    _SLOPE_KEYS = ("model_jacobian", "reward_gradient", "model_action_jacobian", "reward_action_gradient",
+                   "slope_weight")  # fmt: skip
+
+    def _set_slope_coefs(self, slope_coef: float, action_slope_coef: float | None) -> None:
+        action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
+        for name, value in (("slope_coef", slope_coef), ("action_slope_coef", action_slope_coef)):
+            if not 0 <= value < float("inf"):
+                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
+        self.slope_coef, self.action_slope_coef = float(slope_coef), float(action_slope_coef)
+
+    def _set_in_keys(self):
+        super()._set_in_keys()
+        extra = [getattr(self.tensor_keys, name) for name in self._SLOPE_KEYS]
+        self._in_keys = list({*self._in_keys, *extra})
+
+    def slope_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``L_slope`` (a scalar) and its diagnostics."""
+        k, name = self.tensor_keys, type(self).__name__
+        missing = [key for key in (getattr(k, n) for n in self._SLOPE_KEYS) if key not in tensordict.keys(True)]
+        if missing:
+            raise KeyError(
+                f"{name} needs explained, weighted transitions; missing {missing}: put a StateActionExplainer "
+                "and an AccuracyWeighting on the replay buffer's writes"
+            )
+        if tensordict.batch_dims != 1:
+            raise ValueError(f"{name} takes a flat batch of transitions [B], got {tuple(tensordict.batch_size)}")
+        state_target, action_target = self.slope_targets(tensordict)
+        state_slope, action_slope = self._critic_slopes(tensordict)  # [n, B, d], [n, B, m]
+        weight = tensordict.get(k.slope_weight).reshape(-1).to(state_slope.dtype)  # C_t [B]
+        F._check_finite(slope_weight=weight)
+        state_sq = (state_slope - state_target).pow(2).sum(-1)  # [n, B]
+        action_sq = (action_slope - action_target).pow(2).sum(-1)
+        per_step = (weight * (self.slope_coef * state_sq + self.action_slope_coef * action_sq)).sum(0)  # [B]
+        # the loss's own reduction: its `reduction`, loss masks and prioritized-replay weights, as on the value term
+        loss = self._reduce_loss(per_step, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
+        info = {"slope_error": state_sq.mean().detach(), "action_slope_error": action_sq.mean().detach(),
+                "slope_weight": weight.mean().detach()}  # fmt: skip
+        return loss, info
+
+    @torch.no_grad()
+    def slope_targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(∇̂ˢ [B, d], ∇̂ᵃ [B, m])``, constants."""
+        if not isinstance(self.value_estimator, TD0Estimator):
+            raise ValueError(
+                f"{type(self).__name__}'s slope targets are one-step targets; the value estimator is "
+                f"{type(self.value_estimator).__name__}, not TD0Estimator (make_value_estimator(ValueEstimators.TD0))"
+            )
+        k = self.tensor_keys
+        get = tensordict.get
+        g = self._bootstrap_gradient(tensordict)
+        done = get(("next", k.done)).reshape(-1, 1)
+        terminated = get(("next", k.terminated)).reshape(-1, 1)
+        return F.td_lambda_action_slope_estimate(
+            float(self.value_estimator.gamma), 0.0, g,
+            get(k.reward_gradient).to(g), get(k.reward_action_gradient).to(g),
+            get(k.model_jacobian).to(g), get(k.model_action_jacobian).to(g), done, terminated,
+        )  # fmt: skip
+
+    def _bootstrap_gradient(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``g = ∇_s V'(s)`` at the batch's next observations ``[B, d]``, ``V'`` the bootstrap."""
+        k = self.tensor_keys
+        with torch.enable_grad():
+            nxt = tensordict.get(("next", k.observation)).detach().clone().requires_grad_(True)
+            (grad,) = torch.autograd.grad(self._target_value(tensordict.get("next"), nxt).sum(), nxt)
+        return grad.detach()
+
+
+@dataclasses.dataclass
+class _SlopeKeys:
+    observation: NestedKey = keys.OBSERVATION
+    model_jacobian: NestedKey = keys.MODEL_JACOBIAN
+    reward_gradient: NestedKey = keys.REWARD_GRADIENT
+    model_action_jacobian: NestedKey = keys.MODEL_ACTION_JACOBIAN
+    reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
+    slope_weight: NestedKey = keys.SLOPE_WEIGHT
+
+
+class EBNNTD3Loss(_ActionSlopes, TD3Loss):
     """TD3's loss (``torchrl.objectives.TD3Loss``, every argument its own) plus E6's slope term on
     each of the twin critics ``Q_i``:
 
@@ -51,30 +135,15 @@ class EBNNTD3Loss(TD3Loss):
     """
 
     @dataclasses.dataclass
-    class _AcceptedKeys(TD3Loss._AcceptedKeys):
-        observation: NestedKey = keys.OBSERVATION
-        model_jacobian: NestedKey = keys.MODEL_JACOBIAN
-        reward_gradient: NestedKey = keys.REWARD_GRADIENT
-        model_action_jacobian: NestedKey = keys.MODEL_ACTION_JACOBIAN
-        reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
-        slope_weight: NestedKey = keys.SLOPE_WEIGHT
+    class _AcceptedKeys(_SlopeKeys, TD3Loss._AcceptedKeys):
+        pass
 
     default_keys = _AcceptedKeys
 
     def __init__(self, actor_network, qvalue_network, *, slope_coef: float = 1.0,
                  action_slope_coef: float | None = None, **td3_kwargs):  # fmt: skip
         super().__init__(actor_network, qvalue_network, **td3_kwargs)
-        action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
-        for name, value in (("slope_coef", slope_coef), ("action_slope_coef", action_slope_coef)):
-            if not 0 <= value < float("inf"):
-                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
-        self.slope_coef, self.action_slope_coef = float(slope_coef), float(action_slope_coef)
-
-    def _set_in_keys(self):
-        super()._set_in_keys()
-        k = self.tensor_keys
-        extra = [k.model_jacobian, k.reward_gradient, k.model_action_jacobian, k.reward_action_gradient, k.slope_weight]
-        self._in_keys = list({*self._in_keys, *extra})
+        self._set_slope_coefs(slope_coef, action_slope_coef)
 
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """TD3's critic loss plus :meth:`slope_loss`."""
@@ -83,57 +152,70 @@ class EBNNTD3Loss(TD3Loss):
         metadata.update(info)
         return loss + slope, metadata
 
-    def slope_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """``L_slope`` (a scalar) and its diagnostics."""
-        k = self.tensor_keys
-        need = (k.model_jacobian, k.reward_gradient, k.model_action_jacobian, k.reward_action_gradient, k.slope_weight)
-        missing = [key for key in need if key not in tensordict.keys(True)]
-        if missing:
-            raise KeyError(
-                f"EBNNTD3Loss needs explained, weighted transitions; missing {missing}: put a StateActionExplainer "
-                "and an AccuracyWeighting on the replay buffer's writes"
-            )
-        if tensordict.batch_dims != 1:
-            raise ValueError(f"EBNNTD3Loss takes a flat batch of transitions [B], got {tuple(tensordict.batch_size)}")
-        state_target, action_target = self.slope_targets(tensordict)
-        state_slope, action_slope = _critic_slopes(self, tensordict)  # [n, B, d], [n, B, m]
-        weight = tensordict.get(k.slope_weight).reshape(-1).to(state_slope.dtype)  # C_t [B]
-        F._check_finite(slope_weight=weight)
-        state_sq = (state_slope - state_target).pow(2).sum(-1)  # [n, B]
-        action_sq = (action_slope - action_target).pow(2).sum(-1)
-        per_step = (weight * (self.slope_coef * state_sq + self.action_slope_coef * action_sq)).sum(0)  # [B]
-        # TD3's own reduction: its `reduction`, loss masks and prioritized-replay weights, as on the value term
-        loss = self._reduce_loss(per_step, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
-        info = {"slope_error": state_sq.mean().detach(), "action_slope_error": action_sq.mean().detach(),
-                "slope_weight": weight.mean().detach()}  # fmt: skip
-        return loss, info
+    def _critic_slopes(self, tensordict):
+        return _critic_slopes(self, tensordict)
 
-    @torch.no_grad()
-    def slope_targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(∇̂ˢ [B, d], ∇̂ᵃ [B, m])``, constants."""
-        if not isinstance(self.value_estimator, TD0Estimator):
-            raise ValueError(
-                f"EBNNTD3Loss's slope targets are TD3's one-step targets; the value estimator is "
-                f"{type(self.value_estimator).__name__}, not TD0Estimator (make_value_estimator(ValueEstimators.TD0))"
-            )
-        k = self.tensor_keys
-        get = tensordict.get
-        g = self._bootstrap_gradient(tensordict)
-        done = get(("next", k.done)).reshape(-1, 1)
-        terminated = get(("next", k.terminated)).reshape(-1, 1)
-        return F.td_lambda_action_slope_estimate(
-            float(self.value_estimator.gamma), 0.0, g,
-            get(k.reward_gradient).to(g), get(k.reward_action_gradient).to(g),
-            get(k.model_jacobian).to(g), get(k.model_action_jacobian).to(g), done, terminated,
-        )  # fmt: skip
+    def _target_value(self, next_tensordict, observation):
+        return _target_value(self, next_tensordict, observation)
 
-    def _bootstrap_gradient(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """``g = ∇_s min_i Q'_i(s, clamp(π'(s)))`` at the batch's next observations ``[B, d]``."""
+
+class EBNNDDPGLoss(_ActionSlopes, DDPGLoss):
+    """DDPG's loss (``torchrl.objectives.DDPGLoss``, every argument its own) plus E6's slope term
+    on its one critic, :class:`EBNNTD3Loss`'s with ``n = 1`` and DDPG's bootstrap:
+
+        ``L_slope = mean_t C_t (β_s ‖∂Q/∂s − ∇̂ˢ_t‖² + β_a ‖∂Q/∂a − ∇̂ᵃ_t‖²)`` at ``(s_t, a_t)``,
+        ``g_{t+1} = ∇_s Q'(s, π'(s))`` at ``s_{t+1}`` (the target actor and critic).
+
+    Added to :meth:`loss_value` (so ``forward``'s ``loss_value`` carries it, as TorchRL's DDPG
+    recipe reads it) with the same diagnostics; gradients reach the critic only.
+
+    Args:
+        actor_network, value_network: as ``DDPGLoss``'s; the critic reads ``observation`` and
+            ``action`` and must be differentiable in both.
+        slope_coef, action_slope_coef: as :class:`EBNNTD3Loss`'s.
+        **ddpg_kwargs: ``DDPGLoss``'s (``delay_actor``, ``delay_value``, ``reduction``, ...). The
+            value estimator must be TD(0), DDPG's default.
+    """
+
+    @dataclasses.dataclass
+    class _AcceptedKeys(_SlopeKeys, DDPGLoss._AcceptedKeys):
+        action: NestedKey = keys.ACTION
+
+    default_keys = _AcceptedKeys
+
+    def __init__(self, actor_network, value_network, *, slope_coef: float = 1.0,
+                 action_slope_coef: float | None = None, **ddpg_kwargs):  # fmt: skip
+        super().__init__(actor_network, value_network, **ddpg_kwargs)
+        self._set_slope_coefs(slope_coef, action_slope_coef)
+
+    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """DDPG's critic loss plus :meth:`slope_loss`."""
+        loss, metadata = super().loss_value(tensordict)
+        slope, info = self.slope_loss(tensordict)
+        metadata.update(info)
+        return loss + slope, metadata
+
+    def _critic_slopes(self, tensordict):
+        """``∂Q/∂s`` ``[1, B, d]`` and ``∂Q/∂a`` ``[1, B, m]``, differentiable in the critic (a double backward)."""
         k = self.tensor_keys
-        with torch.enable_grad():
-            nxt = tensordict.get(("next", k.observation)).detach().clone().requires_grad_(True)
-            (grad,) = torch.autograd.grad(_target_value(self, tensordict.get("next"), nxt).sum(), nxt)
-        return grad.detach()
+        td = tensordict.select(*self.value_network.in_keys, strict=False).clone()
+        obs, act = (td.get(key).detach().clone().requires_grad_(True) for key in (k.observation, k.action))
+        td.set(k.observation, obs)
+        td.set(k.action, act)
+        with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
+            q = self.value_network(td).get(k.state_action_value)
+        slopes = torch.autograd.grad(q.sum(), (obs, act), create_graph=True)
+        return tuple(x.unsqueeze(0) for x in slopes)
+
+    def _target_value(self, next_tensordict, observation):
+        """DDPG's bootstrap ``Q'(s, π'(s))`` ``[B, 1]``, differentiable in ``observation``."""
+        k = self.tensor_keys
+        td = next_tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False).clone(False)
+        td.set(k.observation, observation)
+        with self.target_actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        with self.target_value_network_params.to_module(self.value_network, preserve_module_state=False):
+            return self.value_network(td).get(k.state_action_value)
 
 
 class MAGELoss(TD3Loss):

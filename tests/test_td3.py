@@ -75,6 +75,9 @@ def test_slope_targets_are_the_analytic_ones_for_a_linear_world():
     actor, critic = networks(linear=True)
     loss = EBNNTD3Loss(actor, critic, bounds=(-10.0, 10.0), num_qvalue_nets=1)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
+    for target in (loss.target_actor_network_params, loss.target_qvalue_network_params):  # targets != online nets
+        for p in target.values(True, True):
+            p.data.add_(0.3)
     td = batch(model)
     K = loss.target_actor_network_params["module", "weight"]  # π'(s) = K s, within the bounds here
     weight = loss.target_qvalue_network_params["module", "net", "weight"][0, 0]  # the target critic's
@@ -165,9 +168,13 @@ def test_refuses_unexplained_data_and_other_estimators():
         EBNNTD3Loss(actor, critic, bounds=(-1.0, 1.0), slope_coef=-1.0)
 
 
-def test_torchrls_td3_loop_on_the_continuous_navigation_task():
+@pytest.mark.parametrize("algorithm", ["td3", "ddpg"])
+def test_torchrls_td3_and_ddpg_loops_on_the_continuous_navigation_task(algorithm):
     # TorchRL's sota TD3 recipe, shrunk: collector, replay buffer (explained and weighted whole
     # episodes on write), value_loss / actor_loss on random samples, SoftUpdate; TD3Loss swapped.
+    # DDPG's recipe the same with DDPGLoss swapped, its forward's loss_value / loss_actor.
+    from ebnn_rl.td3 import EBNNDDPGLoss
+
     env = make_env(0, continuous=True)
     d = env.observation_spec["observation"].shape[-1]
     torch.manual_seed(0)
@@ -189,10 +196,14 @@ def test_torchrls_td3_loop_on_the_continuous_navigation_task():
     explain = Compose(StateActionExplainer(theory, max_prediction_error=0.5), AccuracyWeighting("lob"))
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(2000), batch_size=32)
     rb.append_transform(WholeEpisodes(explain), invert=True)
-    loss = EBNNTD3Loss(actor, critic, action_spec=spec, slope_coef=0.5)
+    if algorithm == "td3":
+        loss = EBNNTD3Loss(actor, critic, action_spec=spec, slope_coef=0.5)
+    else:
+        loss = EBNNDDPGLoss(actor, critic, slope_coef=0.5, delay_actor=True)
     loss.make_value_estimator(gamma=0.9)
     updater = SoftUpdate(loss, tau=0.05)
-    optim_critic = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=1e-3)
+    critic_params = loss.qvalue_network_params if algorithm == "td3" else loss.value_network_params
+    optim_critic = torch.optim.Adam(critic_params.values(True, True), lr=1e-3)
     optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=1e-3)
     collector = Collector(env, policy, frames_per_batch=50, total_frames=200)
     updates = 0
@@ -202,11 +213,15 @@ def test_torchrls_td3_loop_on_the_continuous_navigation_task():
             continue
         for _ in range(4):
             sample = rb.sample()
-            q_loss, meta = loss.value_loss(sample)
+            if algorithm == "td3":
+                q_loss, meta = loss.value_loss(sample)
+            else:
+                meta = loss(sample)
+                q_loss = meta["loss_value"]
             optim_critic.zero_grad()
             q_loss.backward()
             optim_critic.step()
-            actor_loss, _ = loss.actor_loss(sample)
+            actor_loss = loss.actor_loss(sample)[0] if algorithm == "td3" else loss(sample)["loss_actor"]
             optim_actor.zero_grad()
             actor_loss.backward()
             optim_actor.step()
@@ -257,3 +272,75 @@ def test_mage_trains_the_critics_only_and_is_td3_without_its_term():
     assert all(not p.requires_grad for p in model.parameters())
     with pytest.raises(TypeError, match="model"):
         MAGELoss(actor, critic, model=None, bounds=(-1.0, 1.0))
+
+
+# ----------------------------------------------------------------- EBNN-DDPG: one critic, the same term
+def test_ddpg_slope_targets_are_the_analytic_ones_for_a_linear_world():
+    from ebnn_rl.td3 import EBNNDDPGLoss
+
+    model, (A, B, w, u) = linear_world(seed=3)
+    actor, critic = networks(linear=True)
+    loss = EBNNDDPGLoss(actor, critic, delay_actor=True)
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=0.9)
+    for target in (loss.target_actor_network_params, loss.target_value_network_params):  # targets != online nets
+        for p in target.values(True, True):
+            p.data.add_(0.3)
+    K = loss.target_actor_network_params["module", "weight"]
+    weight = loss.target_value_network_params["module", "net", "weight"][0]
+    g = weight[:D] + K.T @ weight[D:]  # ∇V for V(s) = Q'(s, K' s): DDPG's bootstrap, no clamp, no noise
+    state, action = loss.slope_targets(batch(model))
+    live = torch.ones(16, 1)
+    live[-1] = 0
+    torch.testing.assert_close(state, w + live * 0.9 * (g @ A))
+    torch.testing.assert_close(action, u + live * 0.9 * (g @ B))
+
+
+def test_ddpg_critic_slopes_match_autograd_and_gradients_reach_the_critic_only():
+    from ebnn_rl.td3 import EBNNDDPGLoss
+
+    actor, critic = networks()
+    loss = EBNNDDPGLoss(actor, critic, slope_coef=2.0, delay_actor=True)
+    loss.make_value_estimator(gamma=0.9)
+    td = batch(StateActionModel(D, M, hidden=8))
+    ds, da = loss._critic_slopes(td)
+    assert ds.shape == (1, 16, D) and da.shape == (1, 16, M)
+    with loss.value_network_params.to_module(critic):
+        want_s, want_a = torch.func.grad(lambda s, a: critic.module(s, a).sum(), argnums=(0, 1))(
+            td["observation"], td["action"]
+        )
+    torch.testing.assert_close(ds[0], want_s)
+    torch.testing.assert_close(da[0], want_a)
+    out = loss(td)  # DDPG's forward: loss_value carries the slope term
+    assert out["slope_error"] > 0 and out["slope_weight"] > 0
+    out["loss_value"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0
+               for key, p in loss.value_network_params.items(True, True) if key[-1] == "weight")  # fmt: skip
+    assert all(p.grad is None for p in loss.actor_network_params.values(True, True))
+    targets = [
+        *loss.target_value_network_params.values(True, True),
+        *loss.target_actor_network_params.values(True, True),
+    ]
+    assert all(not p.requires_grad and p.grad is None for p in targets)
+
+
+def test_ddpg_at_zero_coefficient_is_ddpg_and_unexplained_data_is_refused():
+    from torchrl.objectives import DDPGLoss
+
+    from ebnn_rl.td3 import EBNNDDPGLoss
+
+    actor, critic = networks()
+    td = batch(StateActionModel(D, M, hidden=8))
+    ebnn, ddpg = EBNNDDPGLoss(actor, critic, slope_coef=0.0), DDPGLoss(actor, critic)
+    ddpg.load_state_dict(ebnn.state_dict())
+    for module in (ebnn, ddpg):
+        module.make_value_estimator(gamma=0.9)
+    torch.testing.assert_close(ebnn(td.clone())["loss_value"], ddpg(td.clone())["loss_value"])
+    torch.testing.assert_close(ebnn(td.clone())["loss_actor"], ddpg(td.clone())["loss_actor"])
+    assert EBNNDDPGLoss(actor, critic).slope_loss(td)[0] > 0  # the term is there when on
+    with pytest.raises(KeyError, match="EBNNDDPGLoss needs explained"):
+        ebnn.loss_value(td.exclude(keys.SLOPE_WEIGHT))
+    ebnn.make_value_estimator(ValueEstimators.TDLambda, gamma=0.9, lmbda=0.5)
+    with pytest.raises(ValueError, match="TD0Estimator"):
+        ebnn.loss_value(td)
+    with pytest.raises(ValueError, match="action_slope_coef"):
+        EBNNDDPGLoss(actor, critic, action_slope_coef=float("inf"))
