@@ -26,20 +26,30 @@ __all__ = ["EBNNDDPGLoss", "EBNNTD3Loss", "MAGELoss"]
 
 
 class _ActionSlopes:
-    """E6's slope term for an actor-critic loss: ``slope_coef`` / ``action_slope_coef`` and the
-    keys of the explained transitions (:class:`EBNNTD3Loss`, :class:`EBNNDDPGLoss`). The loss
+    """E6's slope term for an actor-critic loss: its constructor takes the parent's arguments plus
+    ``slope_coef`` / ``action_slope_coef``; the keys of the explained transitions
+    (:class:`EBNNTD3Loss`, :class:`EBNNDDPGLoss`). The loss
     supplies ``_critic_slopes(td) -> ([n, B, d], [n, B, m])`` and
     ``_target_value(next_td, observation) -> [B, 1]``, its bootstrap."""
 
     _SLOPE_KEYS = ("model_jacobian", "reward_gradient", "model_action_jacobian", "reward_action_gradient",
                    "slope_weight")  # fmt: skip
 
-    def _set_slope_coefs(self, slope_coef: float, action_slope_coef: float | None) -> None:
+    def __init__(self, actor_network, critic, *, slope_coef: float = 1.0, action_slope_coef: float | None = None,
+                 **loss_kwargs):  # fmt: skip
+        super().__init__(actor_network, critic, **loss_kwargs)
         action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
         for name, value in (("slope_coef", slope_coef), ("action_slope_coef", action_slope_coef)):
             if not 0 <= value < float("inf"):
                 raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
         self.slope_coef, self.action_slope_coef = float(slope_coef), float(action_slope_coef)
+
+    def _plus_slopes(self, critic_loss: tuple[torch.Tensor, dict], tensordict: TensorDictBase):
+        """The parent's ``(critic loss, metadata)`` plus :meth:`slope_loss` and its diagnostics."""
+        loss, metadata = critic_loss
+        slope, info = self.slope_loss(tensordict)
+        metadata.update(info)
+        return loss + slope, metadata
 
     def _set_in_keys(self):
         super()._set_in_keys()
@@ -140,17 +150,9 @@ class EBNNTD3Loss(_ActionSlopes, TD3Loss):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, qvalue_network, *, slope_coef: float = 1.0,
-                 action_slope_coef: float | None = None, **td3_kwargs):  # fmt: skip
-        super().__init__(actor_network, qvalue_network, **td3_kwargs)
-        self._set_slope_coefs(slope_coef, action_slope_coef)
-
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """TD3's critic loss plus :meth:`slope_loss`."""
-        loss, metadata = super().value_loss(tensordict)
-        slope, info = self.slope_loss(tensordict)
-        metadata.update(info)
-        return loss + slope, metadata
+        return self._plus_slopes(super().value_loss(tensordict), tensordict)
 
     def _critic_slopes(self, tensordict):
         return _critic_slopes(self, tensordict)
@@ -183,17 +185,9 @@ class EBNNDDPGLoss(_ActionSlopes, DDPGLoss):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, actor_network, value_network, *, slope_coef: float = 1.0,
-                 action_slope_coef: float | None = None, **ddpg_kwargs):  # fmt: skip
-        super().__init__(actor_network, value_network, **ddpg_kwargs)
-        self._set_slope_coefs(slope_coef, action_slope_coef)
-
     def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
         """DDPG's critic loss plus :meth:`slope_loss`."""
-        loss, metadata = super().loss_value(tensordict)
-        slope, info = self.slope_loss(tensordict)
-        metadata.update(info)
-        return loss + slope, metadata
+        return self._plus_slopes(super().loss_value(tensordict), tensordict)
 
     def _critic_slopes(self, tensordict):
         """``∂Q/∂s`` ``[1, B, d]`` and ``∂Q/∂a`` ``[1, B, m]``, differentiable in the critic (a double backward)."""
