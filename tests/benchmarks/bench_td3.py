@@ -9,6 +9,9 @@ stored episodes of the continuous navigation task (explained and LOB*-weighted a
 written). EBNN's adds the slope targets (the target actor and critics' input gradient at the
 next states) and the Tangent Prop term (``∂Q_i/∂s``, ``∂Q_i/∂a``: a double backward). The
 explanation itself is paid once per stored step, on write; its cost per step is printed too.
+Each is timed with ``TD3Loss``'s ``vmap`` over the twin critics (its default) and with its
+``deactivate_vmap=True`` loop (the slope term's critic calls follow the same switch). The config
+is the recipe's own (``recipes/config/td3_ebnn.yaml``), so the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ import time
 
 import torch
 from _timing import timed
-from omegaconf import OmegaConf
+from bench_train import CONFIG
+from hydra import compose, initialize_config_dir
 from torchrl.collectors import Collector
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
@@ -29,8 +33,12 @@ from envs.navigation import ANGLE_DIMS
 from envs.transitions import collect_continuous_transitions
 from recipes.td3_ebnn import make_env, make_td3_agent
 
-CFG = OmegaConf.create({"env": {"name": "navigation", "max_episode_steps": None}, "exploration": {"sigma": 0.3},
-                        "network": {"hidden_sizes": [64, 64], "activation": "tanh"}})  # fmt: skip
+
+def recipe_config():
+    """``recipes/td3_ebnn.py``'s own config (navigation, its networks), so the benchmark cannot
+    drift from the recipe it times; broader exploration noise to fill the buffer."""
+    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+        return compose("td3_ebnn", overrides=["exploration.sigma=0.3"])
 
 
 def main() -> None:
@@ -41,8 +49,9 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    cfg = recipe_config()
     spec = Bounded(-1.0, 1.0, (2,))
-    collector = Collector(make_env(CFG, 0), None, frames_per_batch=2000, total_frames=2000)
+    collector = Collector(make_env(cfg, 0), None, frames_per_batch=2000, total_frames=2000)
     data = next(iter(collector)).reshape(-1)
     collector.shutdown()
     theory = StateActionModel(4, 2, [64, 64], angle_dims=ANGLE_DIMS).fit(
@@ -53,9 +62,9 @@ def main() -> None:
     explained = explain(data.clone())
     per_step = (time.perf_counter() - start) / data.numel()
 
-    def update(ebnn: bool):
-        actor, critic, _ = make_td3_agent(CFG, spec, 4)
-        kwargs = dict(action_spec=spec, loss_function="l2")
+    def update(ebnn: bool, deactivate_vmap: bool):
+        actor, critic, _ = make_td3_agent(cfg, spec, 4)
+        kwargs = dict(action_spec=spec, loss_function="l2", deactivate_vmap=deactivate_vmap)
         loss = EBNNTD3Loss(actor, critic, slope_coef=0.1, **kwargs) if ebnn else TD3Loss(actor, critic, **kwargs)
         loss.make_value_estimator(gamma=0.99)
         rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=args.batch)
@@ -70,15 +79,19 @@ def main() -> None:
 
         return step
 
-    td3, ebnn = update(False), update(True)
-    times = {"TD3": [], "EBNN-TD3": []}
-    for _ in range(5):  # interleaved rounds: a loaded machine slows both alike
-        times["TD3"].append(timed(td3, args.repeats // 5))
-        times["EBNN-TD3"].append(timed(ebnn, args.repeats // 5))
-    t_td3, t_ebnn = (sorted(v)[len(v) // 2] for v in times.values())
+    # TorchRL's vmap over the twin critics, and its `deactivate_vmap=True` loop over them
+    steps = {(name, loop): update(name == "EBNN-TD3", loop) for name in ("TD3", "EBNN-TD3") for loop in (False, True)}
+    times = {key: [] for key in steps}
+    for _ in range(5):  # interleaved rounds: a loaded machine slows all alike
+        for key, step in steps.items():
+            times[key].append(timed(step, args.repeats // 5))
+    t = {key: sorted(v)[len(v) // 2] for key, v in times.items()}
     print(f"critic update, batch {args.batch}, {args.threads} thread(s), median of interleaved rounds:")
-    print(f"  TD3       {1e3 * t_td3:7.2f} ms")
-    print(f"  EBNN-TD3  {1e3 * t_ebnn:7.2f} ms   ({t_ebnn / t_td3:.2f}x TD3)")
+    for loop, label in ((False, "vmap (TD3Loss's default)"), (True, "deactivate_vmap=True")):
+        td3, ebnn = t["TD3", loop], t["EBNN-TD3", loop]
+        print(f"  {label}: TD3 {1e3 * td3:7.2f} ms, EBNN-TD3 {1e3 * ebnn:7.2f} ms ({ebnn / td3:.2f}x TD3)")
+    print(f"  the loop / vmap: TD3 {t['TD3', True] / t['TD3', False]:.2f}x, "
+          f"EBNN-TD3 {t['EBNN-TD3', True] / t['EBNN-TD3', False]:.2f}x")  # fmt: skip
     print(f"  explanation on write: {1e3 * per_step:.3f} ms per stored step ({data.numel()} steps)")
 
 

@@ -1,0 +1,40 @@
+"""The benchmark scripts under tests/benchmarks/ are run by hand, not by the suite: these checks
+keep them runnable (every script imports; bench_td3's config is the recipe's own, whose
+hand-written copy once fell behind ``env.frame_skip`` and stopped the script)."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+BENCHMARKS = Path(__file__).parent / "benchmarks"
+SCRIPTS = sorted(p.stem for p in BENCHMARKS.glob("bench_*.py"))
+
+
+@pytest.fixture(autouse=True)
+def on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # the scripts import their siblings, as when run from there
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_script_imports_and_has_main(name):
+    module = importlib.import_module(name)
+    assert callable(module.main), f"{name}.py has no main()"
+
+
+def test_bench_td3_times_the_recipes_own_config():
+    bench = importlib.import_module("bench_td3")
+    cfg = bench.recipe_config()
+    recipe = OmegaConf.load(Path(__file__).parents[1] / "recipes" / "config" / "td3_ebnn.yaml")
+    assert set(cfg.env) == set(recipe.env) and set(cfg.network) == set(recipe.network)
+    assert cfg.exploration.sigma == 0.3 and cfg.network == recipe.network
+    env = bench.make_env(cfg, 0)  # the call the old hand-written config failed
+    assert env.observation_spec["observation"].shape[-1] == 4
+    env.close()
+
+
+def test_scripts_found():
+    assert {"bench_td3", "bench_update", "bench_learners"} <= set(SCRIPTS), SCRIPTS
