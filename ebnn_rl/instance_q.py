@@ -122,6 +122,7 @@ class LocalQuadraticQ(nn.Module):
         self.register_buffer("_ridge", torch.cat(penalty).double(), persistent=False)  # on (c, b, H)
         self.register_buffer("_leading", torch.eye(P, 1 + obs_dim, dtype=torch.float64), persistent=False)
         self._cache = FitCache(cache_size)
+        self._host_arrays = None  # _host()'s numpy views of the constants
         for name in _FIELDS:  # the memory: buffers, so .to() moves it and state_dict() saves it
             self.register_buffer(name, None)
         self.clear()
@@ -136,6 +137,15 @@ class LocalQuadraticQ(nn.Module):
         for name in self._FLOAT64:
             self._buffers[name] = self._buffers[name].double()
         return self
+
+    def _host(self) -> dict[str, np.ndarray]:
+        """The fit's float64 constants as numpy arrays (views of the CPU buffers) for the small
+        batches' fits (:mod:`~ebnn_rl._small_fit`), made again when a buffer is replaced (``.to()``)."""
+        buffers = tuple(self._buffers[name] for name in self._FLOAT64)
+        kept = self._host_arrays
+        if kept is None or any(a is not b for a, b in zip(kept[0], buffers)):
+            kept = self._host_arrays = (buffers, {n: t.numpy() for n, t in zip(self._FLOAT64, buffers)})
+        return kept[1]
 
     # -------------------------------------------------------------------------------- memory
 
@@ -242,11 +252,14 @@ class LocalQuadraticQ(nn.Module):
             raise ValueError(f"observation is on {observation.device}, the memory on {self.states.device}")
         lead, dtype = observation.shape[:-1], observation.dtype
         query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
-        coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
         if len(self) and len(query) <= _small_fit.SMALL_BATCH and query.device.type == "cpu":
-            fits = _small_fit.small_fits(self, query.double().numpy(), coords)  # a few queries: numpy is faster
+            fits = _small_fit.small_fits(self, query)  # a few queries: numpy is faster (refuses NaN queries too)
             value, grad = (torch.from_numpy(t).to(query) for t in fits)
-        elif len(self) and len(query):
+            return value.reshape(*lead, self.num_actions).to(dtype), grad.reshape(
+                *lead, self.num_actions, self.obs_dim
+            ).to(dtype)
+        coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
+        if len(self) and len(query):
             value, grad = self._fits(query, coords)
         else:  # an empty memory: every value and gradient is 0
             value = query.new_zeros(len(query), self.num_actions)

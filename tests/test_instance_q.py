@@ -543,3 +543,21 @@ def test_small_batches_give_the_batched_fits_values(monkeypatch, bounded, brute_
     torch.testing.assert_close(value, batched_value, rtol=1e-9, atol=1e-9)
     torch.testing.assert_close(grad, batched_grad, rtol=1e-9, atol=1e-9)
     assert (value[:, 4] == 0).all() and (value[:, 3] != 0).all()  # no instances: 0; fewer than k: fitted
+
+
+@pytest.mark.parametrize("brute_force", [True, False])
+@pytest.mark.parametrize("n_queries", [1, 40])
+def test_a_filled_memory_refuses_nan_and_inf_queries_on_either_path(monkeypatch, brute_force, n_queries):
+    """The small batches (numpy, ``n <= SMALL_BATCH``) and the batched fits refuse a NaN or inf
+    query alike, with brute-force neighbours or the KD-trees' (no NaN distance picks a neighbour)."""
+    if not brute_force:
+        monkeypatch.setattr(_small_fit, "BRUTE_FORCE", 0)
+    gen = torch.Generator().manual_seed(3)
+    q = LocalQuadraticQ(4, 5, **_TASK_Q)
+    q.add(_task_states(50, gen), torch.arange(50) % 5, torch.randn(50, 1, generator=gen),
+          torch.randn(50, 4, generator=gen), torch.rand(50, 1, generator=gen))  # fmt: skip
+    for bad in (float("nan"), float("inf")):
+        query = _task_states(n_queries, gen)
+        query[-1, 2] = bad
+        with pytest.raises(ValueError, match="observation has NaN or inf"):
+            q.evaluate(query)
