@@ -7,8 +7,8 @@ least squares of ``LocalQuadraticQ._solve``, solved for ``θ`` directly rather t
 and bounded as ``LocalQuadraticQ._bound``) in some 35 numpy calls on the constants' kept numpy
 views (``LocalQuadraticQ._host``); for a memory of at most :data:`BRUTE_FORCE` instances per
 action the neighbours come from one pass over every distance instead of five KD-tree look-ups
-(and the KD-tree coordinates are not made). Values and gradients agree with the torch path to rounding
-(tested); ``bench_learners.py`` times both.
+(and the KD-tree coordinates are not made). Values and gradients agree with the torch path to
+rounding (tested); ``bench_learners.py`` times both.
 """
 
 from __future__ import annotations

@@ -142,7 +142,7 @@ class LocalQuadraticQ(nn.Module):
         """The fit's float64 constants as numpy arrays (views of the CPU buffers) for the small
         batches' fits (:mod:`~ebnn_rl._small_fit`), made again when a buffer is replaced (``.to()``)."""
         buffers = tuple(self._buffers[name] for name in self._FLOAT64)
-        kept = self._host_arrays
+        kept = getattr(self, "_host_arrays", None)  # absent from a module pickled before it existed
         if kept is None or any(a is not b for a, b in zip(kept[0], buffers)):
             kept = self._host_arrays = (buffers, {n: t.numpy() for n, t in zip(self._FLOAT64, buffers)})
         return kept[1]
@@ -255,15 +255,13 @@ class LocalQuadraticQ(nn.Module):
         if len(self) and len(query) <= _small_fit.SMALL_BATCH and query.device.type == "cpu":
             fits = _small_fit.small_fits(self, query)  # a few queries: numpy is faster (refuses NaN queries too)
             value, grad = (torch.from_numpy(t).to(query) for t in fits)
-            return value.reshape(*lead, self.num_actions).to(dtype), grad.reshape(
-                *lead, self.num_actions, self.obs_dim
-            ).to(dtype)
-        coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
-        if len(self) and len(query):
-            value, grad = self._fits(query, coords)
-        else:  # an empty memory: every value and gradient is 0
-            value = query.new_zeros(len(query), self.num_actions)
-            grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
+        else:
+            coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
+            if len(self) and len(query):
+                value, grad = self._fits(query, coords)
+            else:  # an empty memory: every value and gradient is 0
+                value = query.new_zeros(len(query), self.num_actions)
+                grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
         value, grad = value.reshape(*lead, self.num_actions), grad.reshape(*lead, self.num_actions, self.obs_dim)
         return value.to(dtype), grad.to(dtype)
 
