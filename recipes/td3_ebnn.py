@@ -8,12 +8,17 @@ Dyna-TD3 (imagined transitions through the same theory) and with ``mage.enabled=
 critic (the TD error's action gradient through the theory), the issue's baselines.
 
     python recipes/td3_ebnn.py [ebnn.enabled=false [dyna.enabled=true | mage.enabled=true]]
-        [env.name=point_mass env.frame_skip=8]
+        [env.name=point_mass env.frame_skip=8 [checkpoint.every=2500 checkpoint.resume=true]]
+
+On point_mass a run can keep checkpoints (``checkpoint.every`` frames) and, run again with
+``checkpoint.resume=true`` after a kill, continues from its last one exactly as if never stopped.
 """
 
 from __future__ import annotations
 
+import csv
 import time
+from pathlib import Path
 
 import hydra
 import torch
@@ -31,6 +36,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss
 from torchrl.record.loggers import generate_exp_name, get_logger
 
 from ebnn_rl import AccuracyWeighting, EBNNTD3Loss, StateActionExplainer, StateActionModel, WholeEpisodes
+from ebnn_rl.io import atomic_write
 from ebnn_rl.td3 import MAGELoss
 from envs import make_env as make_navigation_env
 from envs import test_starts, validation_starts
@@ -166,11 +172,92 @@ def eval_starts(cfg: DictConfig):
     return STARTS[cfg.logger.eval_starts]
 
 
+# ====================================================================
+# Checkpoints: a killed run resumes where its last checkpoint left it, exactly
+# --------------------------------------------------------------------
+
+
+def check_checkpointing(cfg: DictConfig) -> None:
+    """``checkpoint.every`` is a positive multiple of ``collector.frames_per_batch`` (or 0: none),
+    and only on point_mass, whose episodes (``max_episode_steps`` or 1,000 / ``frame_skip``
+    actions) end exactly at batch ends: the env is then fresh from its reset, its whole state the
+    physics' and its random generator's, which a checkpoint holds."""
+    every, batch = cfg.checkpoint.every, cfg.collector.frames_per_batch
+    if every == 0:
+        return
+    if every < 0 or every % batch:
+        raise ValueError(
+            f"checkpoint.every must be 0 or a multiple of collector.frames_per_batch ({batch}), got {every}"
+        )
+    if cfg.env.name != "point_mass":
+        raise ValueError(
+            f"checkpoint.every is for point_mass, whose episodes end at batch ends; {cfg.env.name} takes 0"
+        )
+    length = cfg.env.max_episode_steps or 1000 // cfg.env.frame_skip
+    if batch % length:
+        raise ValueError(f"checkpoints need whole episodes in a batch: frames_per_batch {batch}, episodes of {length}")
+
+
+def env_state(env) -> dict:
+    """A dm_control env's state after a reset: its physics and its task's random generator."""
+    inner = env.base_env._env
+    return {"physics": inner.physics.get_state().copy(), "random": inner.task.random.get_state()}
+
+
+def set_env_state(env, state: dict) -> None:
+    inner = env.base_env._env
+    with inner.physics.reset_context():  # derived quantities recomputed, as after the reset
+        inner.physics.set_state(state["physics"])
+    inner.task.random.set_state(state["random"])
+
+
+def save_checkpoint(path: Path, parts: dict, train_env, eval_env, logger, **counters) -> None:
+    """Every part's ``state_dict`` (the losses' networks and targets, optimisers, buffers, the
+    collector), the collector's carrier (the observation its last reset gave) and trajectory
+    counter, both envs' states, torch's random state and ``counters``, written atomically after
+    the logger's rows up to them are on disk."""
+    collector = parts["collector"]
+    state = {name: part.state_dict() for name, part in parts.items()}
+    state.update(carrier=collector._carrier.clone(), traj_pool=collector._traj_pool.state_dict(),
+                 train_env=env_state(train_env), eval_env=env_state(eval_env), rng=torch.get_rng_state(),
+                 **counters)  # fmt: skip
+    for file in getattr(getattr(logger, "experiment", None), "files", {}).values():
+        file.flush()
+    with atomic_write(path, "wb") as f:
+        torch.save(state, f)
+
+
+def restore_checkpoint(saved: dict, parts: dict, train_env, eval_env) -> None:
+    """:func:`save_checkpoint`'s state back into freshly built parts and envs."""
+    for name, part in parts.items():
+        part.load_state_dict(saved[name])
+    collector = parts["collector"]
+    collector._carrier = saved["carrier"]  # after load_state_dict, which starts a fresh trajectory
+    collector._traj_pool.load_state_dict(saved["traj_pool"])
+    set_env_state(train_env, saved["train_env"])
+    set_env_state(eval_env, saved["eval_env"])
+    torch.set_rng_state(saved["rng"])
+
+
+def truncate_logs(log_dir: Path, frames: int) -> None:
+    """Drop the CSV logger's rows logged after ``frames`` (a killed run's, past its checkpoint)."""
+    for path in log_dir.rglob("*.csv"):
+        with open(path, newline="") as f:
+            rows = [row for row in csv.reader(f) if row and int(row[0]) <= frames]
+        with atomic_write(path, newline="") as f:
+            csv.writer(f).writerows(rows)
+
+
 @hydra.main(config_path="config", config_name="td3_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
     torch.manual_seed(cfg.seed)
     if cfg.env.name == "navigation":
         eval_starts(cfg)  # a bad logger.eval_starts fails here, not at the first evaluation
+    check_checkpointing(cfg)
+    checkpoint_path = Path(hydra_dir()) / "checkpoint.pt"
+    saved = (
+        torch.load(checkpoint_path, weights_only=False) if cfg.checkpoint.resume and checkpoint_path.exists() else None
+    )
     train_env, eval_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000)
     spec = train_env.action_spec
     spec = Bounded(spec.space.low.float(), spec.space.high.float(), spec.shape)
@@ -222,17 +309,26 @@ def main(cfg: DictConfig):
 
     # Create the logger
     logger = None
+    exp_name = saved["exp_name"] if saved else generate_exp_name(method_name(cfg), cfg.logger.exp_name)
     if cfg.logger.backend:
-        exp_name = generate_exp_name(method_name(cfg), cfg.logger.exp_name)
+        if saved and cfg.logger.backend == "csv":  # the rows a killed run logged after its checkpoint
+            truncate_logs(Path(hydra_dir()) / exp_name, saved["frames"])
         logger = get_logger(cfg.logger.backend, logger_name=str(hydra_dir()), experiment_name=exp_name)
 
     collector = Collector(train_env, exploration_policy, frames_per_batch=cfg.collector.frames_per_batch,
                           total_frames=cfg.collector.total_frames,
                           init_random_frames=cfg.collector.init_random_frames)  # fmt: skip
+    parts = {"loss": loss_module, "exploration": exploration_policy, "optimizer_actor": optimizer_actor,
+             "optimizer_critic": optimizer_critic, "replay_buffer": replay_buffer, "collector": collector}  # fmt: skip
+    if imagined_buffer is not None:
+        parts["imagined_buffer"] = imagined_buffer
 
     # Main loop
     start_time, collected_frames, update_counter, score = time.perf_counter(), 0, 0, float("nan")
-    pbar = tqdm.tqdm(total=cfg.collector.total_frames, disable=not cfg.progress)
+    if saved:  # EBNN's WholeEpisodes holds nothing at a batch end: every episode there has ended
+        restore_checkpoint(saved, parts, train_env, eval_env)
+        collected_frames, update_counter, score = saved["frames"], saved["update_counter"], saved["score"]
+    pbar = tqdm.tqdm(total=cfg.collector.total_frames, initial=collected_frames, disable=not cfg.progress)
     num_updates = int(cfg.collector.frames_per_batch * o.utd_ratio)
     for tensordict in collector:
         pbar.update(tensordict.numel())
@@ -277,12 +373,15 @@ def main(cfg: DictConfig):
         if logger is not None:
             for key, value in metrics.items():
                 logger.log_scalar(key, value, step=collected_frames)
+        if cfg.checkpoint.every and collected_frames % cfg.checkpoint.every == 0:
+            counters = dict(frames=collected_frames, update_counter=update_counter, score=score, exp_name=exp_name)
+            save_checkpoint(checkpoint_path, parts, train_env, eval_env, logger, **counters)
     collector.shutdown()
     pbar.close()
     name = method_name(cfg)
     print(
         f"{name} on {cfg.env.name}: score {score:.3f} after {collected_frames} frames, "
-        f"{time.perf_counter() - start_time:.0f} s"
+        f"{time.perf_counter() - start_time:.0f} s" + (f" (resumed at {saved['frames']} frames)" if saved else "")
     )
 
 

@@ -480,3 +480,40 @@ def test_continuous_theories_of_repeated_actions_are_their_own_files_and_fig3c(t
     csv_path, png_path = write_fig3c("point_mass", [model], tmp_path / "out")
     assert csv_path.name == "continuous_fig3c_point_mass_frame_skip_8.csv" and png_path.exists()
     assert csv_path.read_text().splitlines()[1].startswith("64,")
+
+
+@pytest.mark.parametrize("method", [["ebnn.enabled=false"], ["ebnn.action_slope_coef=0.5"]])
+def test_td3_recipe_resumes_a_killed_point_mass_run_exactly(tmp_path, method):
+    """A run that stopped 50 frames past its last checkpoint, run again with ``checkpoint.resume``,
+    logs exactly the rows of a run that kept no checkpoint and was never stopped (every metric,
+    every frame: the networks, optimisers, buffer, collector, both envs and the random state all
+    restored, and writing checkpoints draws nothing), its rows past the checkpoint dropped first."""
+    common = [f"ebnn.theory_dir={tmp_path / 'theories'}", "ebnn.theory_size=64", "ebnn.theory_steps=20",
+              "env.name=point_mass", "env.frame_skip=8", "env.max_episode_steps=25", "collector.frames_per_batch=50",
+              "collector.init_random_frames=100", "optim.batch_size=32", "logger.eval_iter=100",
+              "logger.eval_episodes=1", "checkpoint.resume=true", *method]  # fmt: skip
+
+    def run(folder, frames, every=100):
+        folder_and_frames = f"hydra.run.dir={tmp_path / folder}", f"collector.total_frames={frames}"
+        out = run_recipe("td3_ebnn.py", *folder_and_frames, f"checkpoint.every={every}", *common)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return out.stdout
+
+    run("whole", 300, every=0)
+    assert "after 250 frames" in run("killed", 250)  # its last checkpoint at 200, rows logged to 250
+    assert "after 300 frames" in run("killed", 300)  # resumed at 200
+    logs = {f: {p.relative_to(p.parents[2]): p.read_text() for p in (tmp_path / f).glob("*/scalars/*/*.csv")}
+            for f in ("whole", "killed")}  # fmt: skip
+    assert logs["whole"].keys() == logs["killed"].keys() and len(logs["whole"]) >= 3
+    for name, text in logs["whole"].items():
+        assert logs["killed"][name] == text, name
+        assert text.splitlines()[-1].startswith("300,"), name
+
+
+def test_td3_recipe_refuses_checkpoints_it_cannot_resume_exactly(tmp_path):
+    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "checkpoint.every=250")
+    assert out.returncode != 0 and "checkpoint.every is for point_mass" in out.stderr
+    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "env.name=point_mass", "checkpoint.every=100")
+    assert out.returncode != 0 and "multiple of collector.frames_per_batch (250)" in out.stderr
+    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "env.name=point_mass", "checkpoint.every=250")
+    assert out.returncode != 0 and "whole episodes in a batch" in out.stderr  # 1,000-step episodes

@@ -46,6 +46,10 @@ logger:
   eval_episodes: 10           # navigation: the first test starts (success rate); point_mass: returns
   eval_starts: test           # navigation: test (reporting) | validation (tuning; disjoint starts)
 
+checkpoint:                   # point_mass: a killed run resumes exactly (its episodes end at batch ends)
+  every: 0                    # frames between checkpoints (the run folder's checkpoint.pt); 0: none
+  resume: false               # continue from the run folder's checkpoint.pt where there is one
+
 # EBNN: what the swap adds
 ebnn:
   enabled: true

@@ -11,7 +11,8 @@
 # (dm_control's, each action repeated 8 control steps: 125 actions an episode): 50,000.
 #   [TASK=point_mass] [STUDY_STEPS="tune runs dyna mage report"] [STUDY_DIR=multirun] [JOBS=2] bash recipes/studies/continuous/study.sh
 # A finished run (its folder holds `done`) is skipped when the command is run again; a run
-# killed part-way restarts from its first frame (the TD3 recipe keeps no checkpoint).
+# killed part-way resumes from its last checkpoint on point_mass (every 2,500 frames: exactly the
+# run it would have been) and restarts from its first frame on navigation (10,000-frame runs).
 set -euo pipefail
 study_name=continuous
 default_steps="tune runs dyna mage report"
@@ -29,7 +30,7 @@ case ${TASK:-navigation} in
   point_mass)  # TD3 finds the target after ~30k frames where it does (docs/continuous.md): 50k a run;
     # navigation kept each method's grid edge, so these grids are centred there
     root=$out/continuous_point_mass results=recipes/results/continuous_point_mass
-    common="env.name=point_mass env.frame_skip=8 collector.total_frames=50000 logger.eval_iter=2500 logger.eval_episodes=10"
+    common="env.name=point_mass env.frame_skip=8 collector.total_frames=50000 logger.eval_iter=2500 logger.eval_episodes=10 checkpoint.every=2500 checkpoint.resume=true"
     validation=""  # the tuning seeds' evaluation episodes are their own (no trailing blank: xargs -L would join lines)
     lrs="3e-4 1e-3 3e-3" slopes="0.1 0.3 1.0" reals="0.1 0.25 0.5" tds="0.2 1.0 5.0" ;;
   *) echo "TASK must be navigation or point_mass, got ${TASK}" >&2; exit 2 ;;
@@ -40,11 +41,13 @@ one() {
   local dir=$1
   shift
   [[ -f $dir/done ]] && return 0
-  rm -rf "$dir"
-  mkdir -p "$dir"
+  if [[ ! -f $dir/checkpoint.pt ]]; then  # nothing to resume: start afresh
+    rm -rf "$dir" "$dir.log"
+    mkdir -p "$dir"
+  fi
   # `done` only after a run that succeeded: a failed one is run again, and stops the pool (xargs exits 123)
-  python recipes/td3_ebnn.py "$@" $common logger.backend=csv progress=false hydra.run.dir="$dir" >"$dir.log" 2>&1 &&
-    touch "$dir/done"
+  python recipes/td3_ebnn.py "$@" $common logger.backend=csv progress=false hydra.run.dir="$dir" >>"$dir.log" 2>&1 &&
+    touch "$dir/done" && rm -f "$dir/checkpoint.pt"  # a finished run's checkpoint (its whole buffer) is not kept
 }
 export -f one
 export common
