@@ -482,16 +482,16 @@ def test_continuous_theories_of_repeated_actions_are_their_own_files_and_fig3c(t
     assert csv_path.read_text().splitlines()[1].startswith("64,")
 
 
-@pytest.mark.parametrize("method", [["ebnn.enabled=false"], ["ebnn.action_slope_coef=0.5"]])
-def test_td3_recipe_resumes_a_killed_point_mass_run_exactly(tmp_path, method):
+def test_td3_recipe_resumes_a_killed_point_mass_run_exactly(tmp_path):
     """A run that stopped 50 frames past its last checkpoint, run again with ``checkpoint.resume``,
     logs exactly the rows of a run that kept no checkpoint and was never stopped (every metric,
     every frame: the networks, optimisers, buffer, collector, both envs and the random state all
-    restored, and writing checkpoints draws nothing), its rows past the checkpoint dropped first."""
+    restored, and writing checkpoints draws nothing), its rows past the checkpoint dropped first.
+    EBNN-TD3: TD3's whole loop, plus the explainer's writes and the slope term."""
     common = [f"ebnn.theory_dir={tmp_path / 'theories'}", "ebnn.theory_size=64", "ebnn.theory_steps=20",
               "env.name=point_mass", "env.frame_skip=8", "env.max_episode_steps=25", "collector.frames_per_batch=50",
               "collector.init_random_frames=100", "optim.batch_size=32", "logger.eval_iter=100",
-              "logger.eval_episodes=1", "checkpoint.resume=true", *method]  # fmt: skip
+              "logger.eval_episodes=1", "checkpoint.resume=true", "ebnn.action_slope_coef=0.5"]  # fmt: skip
 
     def run(folder, frames, every=100):
         folder_and_frames = f"hydra.run.dir={tmp_path / folder}", f"collector.total_frames={frames}"
@@ -510,10 +510,22 @@ def test_td3_recipe_resumes_a_killed_point_mass_run_exactly(tmp_path, method):
         assert text.splitlines()[-1].startswith("300,"), name
 
 
-def test_td3_recipe_refuses_checkpoints_it_cannot_resume_exactly(tmp_path):
-    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "checkpoint.every=250")
-    assert out.returncode != 0 and "checkpoint.every is for point_mass" in out.stderr
-    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "env.name=point_mass", "checkpoint.every=100")
-    assert out.returncode != 0 and "multiple of collector.frames_per_batch (250)" in out.stderr
-    out = run_recipe("td3_ebnn.py", f"hydra.run.dir={tmp_path}", "env.name=point_mass", "checkpoint.every=250")
-    assert out.returncode != 0 and "whole episodes in a batch" in out.stderr  # 1,000-step episodes
+def test_td3_recipe_refuses_checkpoints_it_cannot_resume_exactly():
+    from omegaconf import OmegaConf
+
+    from recipes.td3_ebnn import check_checkpointing
+
+    def cfg(name, every, steps=None, batch=250, skip=8):
+        return OmegaConf.create({"env": {"name": name, "max_episode_steps": steps, "frame_skip": skip},
+                                 "collector": {"frames_per_batch": batch}, "checkpoint": {"every": every}})  # fmt: skip
+
+    check_checkpointing(cfg("navigation", 0))  # none asked: nothing to check
+    check_checkpointing(cfg("point_mass", 2500))  # 125-action episodes, two to a batch
+    with pytest.raises(ValueError, match=r"checkpoint\.every is for point_mass"):
+        check_checkpointing(cfg("navigation", 250))  # its episodes end anywhere
+    with pytest.raises(ValueError, match=r"multiple of collector\.frames_per_batch \(250\)"):
+        check_checkpointing(cfg("point_mass", 100))
+    with pytest.raises(ValueError, match="whole episodes in a batch"):
+        check_checkpointing(cfg("point_mass", 250, skip=1))  # 1,000-step episodes
+    with pytest.raises(ValueError, match="whole episodes in a batch"):
+        check_checkpointing(cfg("point_mass", 240, steps=25, batch=60))
