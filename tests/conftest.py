@@ -2,3 +2,12 @@ import os
 
 # Nothing in the tests renders; EGL crashes on machines without a GPU.
 os.environ.setdefault("MUJOCO_GL", "disable")
+
+# Under pytest-xdist the workers already fill the cores: one torch thread each (and in the recipe
+# runs they start), not one per core each, which oversubscribes the cores (674 s against 441 s for
+# the suite on 2 cores).
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
