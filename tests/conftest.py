@@ -4,8 +4,8 @@ import os
 os.environ.setdefault("MUJOCO_GL", "disable")
 
 # Under pytest-xdist the workers already fill the cores: one torch thread each (and in the recipe
-# runs they start), not one per core each, which oversubscribes the cores (674 s against 441 s for
-# the suite on 2 cores).
+# runs they start), not one per core each, which oversubscribes them (the suite on 2 cores: 478 s,
+# against 674 s oversubscribed and 745 s in one process).
 if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
