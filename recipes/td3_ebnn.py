@@ -23,7 +23,7 @@ from pathlib import Path
 import hydra
 import torch
 import tqdm
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
@@ -239,6 +239,34 @@ def restore_checkpoint(saved: dict, parts: dict, train_env, eval_env) -> None:
     torch.set_rng_state(saved["rng"])
 
 
+def run_settings(cfg: DictConfig) -> dict:
+    """The settings a resumed run must share with its checkpoint: all but how long it runs
+    (``collector.total_frames``), whether it resumes, its progress bar and where its theory is kept."""
+    settings = OmegaConf.to_container(cfg, resolve=True)
+    for group, key in (("collector", "total_frames"), ("checkpoint", "resume"), ("ebnn", "theory_dir")):
+        settings[group].pop(key)
+    settings.pop("progress")
+    return settings
+
+
+def check_resumable(saved: dict, cfg: DictConfig) -> None:
+    """Refuses a checkpoint written with other settings (it would continue another run)."""
+    if "settings" not in saved:
+        raise ValueError("the checkpoint holds no settings to check (an older recipe's): run in a new folder")
+    then, now = _flat(saved["settings"]), _flat(run_settings(cfg))
+    changed = sorted(key for key in then.keys() | now.keys() if then.get(key) != now.get(key))
+    if changed:
+        raise ValueError(f"the checkpoint was written with other settings ({', '.join(changed)}): "
+                         "resume with the same ones, or run in a new folder")  # fmt: skip
+
+
+def _flat(settings: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in settings.items():
+        out.update(_flat(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}": value})
+    return out
+
+
 def truncate_logs(log_dir: Path, frames: int) -> None:
     """Drop the CSV logger's rows logged after ``frames`` (a killed run's, past its checkpoint)."""
     for path in log_dir.rglob("*.csv"):
@@ -258,6 +286,8 @@ def main(cfg: DictConfig):
     saved = (
         torch.load(checkpoint_path, weights_only=False) if cfg.checkpoint.resume and checkpoint_path.exists() else None
     )
+    if saved:
+        check_resumable(saved, cfg)
     train_env, eval_env = make_env(cfg, cfg.seed), make_env(cfg, cfg.seed + 10_000)
     spec = train_env.action_spec
     spec = Bounded(spec.space.low.float(), spec.space.high.float(), spec.shape)
@@ -374,7 +404,8 @@ def main(cfg: DictConfig):
             for key, value in metrics.items():
                 logger.log_scalar(key, value, step=collected_frames)
         if cfg.checkpoint.every and collected_frames % cfg.checkpoint.every == 0:
-            counters = dict(frames=collected_frames, update_counter=update_counter, score=score, exp_name=exp_name)
+            counters = dict(frames=collected_frames, update_counter=update_counter, score=score, exp_name=exp_name,
+                            settings=run_settings(cfg))  # fmt: skip
             save_checkpoint(checkpoint_path, parts, train_env, eval_env, logger, **counters)
     collector.shutdown()
     pbar.close()

@@ -508,6 +508,9 @@ def test_td3_recipe_resumes_a_killed_point_mass_run_exactly(tmp_path):
     for name, text in logs["whole"].items():
         assert logs["killed"][name] == text, name
         assert text.splitlines()[-1].startswith("300,"), name
+    folder_and_frames = f"hydra.run.dir={tmp_path / 'killed'}", "collector.total_frames=400"
+    out = run_recipe("td3_ebnn.py", *folder_and_frames, "checkpoint.every=100", *common, "optim.lr=0.01")
+    assert out.returncode != 0 and "other settings (optim.lr)" in out.stderr  # another run's checkpoint
 
 
 def test_td3_recipe_refuses_checkpoints_it_cannot_resume_exactly():
