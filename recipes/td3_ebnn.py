@@ -201,7 +201,7 @@ def check_checkpointing(cfg: DictConfig) -> None:
 def env_state(env) -> dict:
     """A dm_control env's state after a reset: its physics and its task's random generator."""
     inner = env.base_env._env
-    return {"physics": inner.physics.get_state().copy(), "random": inner.task.random.get_state()}
+    return {"physics": inner.physics.get_state(), "random": inner.task.random.get_state()}  # both copies
 
 
 def set_env_state(env, state: dict) -> None:
