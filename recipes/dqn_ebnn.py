@@ -187,6 +187,7 @@ def main(cfg: DictConfig):
         storing_device="cpu",
         max_frames_per_traj=-1,
         init_random_frames=cfg.collector.init_random_frames,
+        auto_register_policy_transforms=False,  # ε-greedy keeps no state across steps: no InitTracker
     )
 
     # Main loop

@@ -345,9 +345,10 @@ def main(cfg: DictConfig):
             truncate_logs(Path(hydra_dir()) / exp_name, saved["frames"])
         logger = get_logger(cfg.logger.backend, logger_name=str(hydra_dir()), experiment_name=exp_name)
 
+    # the policy keeps no state across steps: no InitTracker (TorchRL 0.16 would append one and warns until then)
     collector = Collector(train_env, exploration_policy, frames_per_batch=cfg.collector.frames_per_batch,
-                          total_frames=cfg.collector.total_frames,
-                          init_random_frames=cfg.collector.init_random_frames)  # fmt: skip
+                          total_frames=cfg.collector.total_frames, init_random_frames=cfg.collector.init_random_frames,
+                          auto_register_policy_transforms=False)  # fmt: skip
     parts = {"loss": loss_module, "exploration": exploration_policy, "optimizer_actor": optimizer_actor,
              "optimizer_critic": optimizer_critic, "replay_buffer": replay_buffer, "collector": collector}  # fmt: skip
     if imagined_buffer is not None:

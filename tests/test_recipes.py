@@ -324,6 +324,7 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"{name}: success" in out.stdout and "after 600 frames" in out.stdout  # len(collector) frame batches
+    assert "missing transforms required by the policy" not in out.stderr  # the collector's InitTracker warning
     (success,) = tmp_path.glob("*/scalars/eval/success_rate.csv")  # TorchRL's CSV logger
     assert len(success.read_text().splitlines()) == 2  # evaluated at 300 frames and at the end
 
@@ -360,6 +361,7 @@ def test_torchrl_td3_recipe_runs_with_ebnn_swapped_in(tmp_path, overrides, name)
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"{name}: score" in out.stdout and "after 400 frames" in out.stdout
+    assert "missing transforms required by the policy" not in out.stderr  # the collector's InitTracker warning
     (score,) = tmp_path.glob("*/scalars/eval/score.csv")  # TorchRL's CSV logger
     assert len(score.read_text().splitlines()) == 2  # at 200 and 400 frames
     if name.split("-")[0] in ("EBNN", "Dyna", "MAGE"):
