@@ -19,17 +19,16 @@ import copy
 
 import torch
 from _timing import timed
-from bench_update import stored_data
+from bench_update import small_theory, stored_data
 from tensordict import TensorDict
 from torch.func import functional_call, grad, vmap
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs import Compose
 from torchrl.objectives import ValueEstimators
 
-from ebnn_rl import AccuracyWeighting, ActionModels, EBNNLoss, ModelJacobianExplainer, WholeEpisodes
+from ebnn_rl import AccuracyWeighting, EBNNLoss, ModelJacobianExplainer, WholeEpisodes
 from ebnn_rl import functional as F
 from envs import make_env
-from envs.transitions import collect_transitions
 from recipes.dqn_ebnn import make_dqn_model
 
 GAMMA, SLOPE_COEF = 0.8, 1.0
@@ -169,10 +168,6 @@ def check_same_loss(net, like: EBNNLoss, sample: TensorDict) -> float:
     return gap
 
 
-def _first(batch: dict) -> dict:
-    return {k: v[0] for k, v in batch.items()}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
@@ -183,8 +178,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    theory = ActionModels(4, 5, 12, angle_dims=(1, 3)).fit(collect_transitions(300, seed=0), steps=300)
-    rb = explained_buffer(stored_data(args.frames), theory, args.batch)
+    rb = explained_buffer(stored_data(args.frames), small_theory(), args.batch)
     loss, library_step = library_update(rb, seed=0)
     net = copy.deepcopy(loss.value_network.module[0].module)  # the QValueActor's network; parameters passed in
     gap = check_same_loss(net, loss, rb.sample())
@@ -192,8 +186,9 @@ def main() -> None:
     batched_loss, batched = batched_update(net, args.seeds, loss)
     one_batch = {k: v[None] for k, v in as_fields(rb.sample()).items()}
     batches = as_fields(rb.sample(args.seeds * args.batch).reshape(args.seeds, args.batch))
-    check = {k: v[0].expand(args.seeds, *v.shape[1:]) for k, v in batches.items()}  # one batch for every seed
-    ours, theirs = float(batched_loss(check)) / args.seeds, float(ebnn_loss(net, *split(net, loss), _first(check)))
+    first = {k: v[0] for k, v in batches.items()}
+    check = {k: v.expand(args.seeds, *v.shape) for k, v in first.items()}  # one batch for every seed
+    ours, theirs = float(batched_loss(check)) / args.seeds, float(ebnn_loss(net, *split(net, loss), first))
     if not abs(ours - theirs) <= 1e-5 * max(1.0, abs(theirs)):
         raise AssertionError(f"the batched loss {ours} is not the function's {theirs}")
     gap = max(gap, abs(ours - theirs))

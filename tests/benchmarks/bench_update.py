@@ -30,6 +30,11 @@ from envs.transitions import collect_transitions
 from recipes.dqn_ebnn import make_dqn_model
 
 
+def small_theory() -> ActionModels:
+    """A quickly fitted theory (300 transitions, 300 steps): explanations to time, not to trust."""
+    return ActionModels(4, 5, 12, angle_dims=(1, 3)).fit(collect_transitions(300, seed=0), steps=300)
+
+
 def stored_data(frames: int) -> torch.Tensor:
     collector = Collector(lambda: make_env(seed=0), None, frames_per_batch=frames, total_frames=frames)
     data = next(iter(collector)).reshape(-1)
@@ -86,7 +91,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    theory = ActionModels(4, 5, 12, angle_dims=(1, 3)).fit(collect_transitions(300, seed=0), steps=300)
+    theory = small_theory()
     data = stored_data(args.frames)
     cases = {
         "DQN, RandomSampler, TD(0)": (False, "random"),
