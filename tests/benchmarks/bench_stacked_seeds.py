@@ -94,8 +94,7 @@ def functional_update(net, seeds: int, like: EBNNLoss):
     """The same update as one ``torch.func`` call over ``seeds`` stacked parameter sets (each a
     copy of ``like``'s online and target parameters), with Adam over the stacked tensors."""
     buffers, online, target = split(net, like)
-    params = {k: v.detach().expand(seeds, *v.shape).clone().requires_grad_(True) for k, v in online.items()}
-    target = {k: v.detach().expand(seeds, *v.shape).clone() for k, v in target.items()}
+    params, target = stacked(online, seeds, trainable=True), stacked(target, seeds)
     optim = torch.optim.Adam(list(params.values()), lr=1e-3)
     grads = vmap(grad(lambda p, t, b: ebnn_loss(net, buffers, p, t, b)))
 
@@ -114,8 +113,7 @@ def batched_update(net, seeds: int, like: EBNNLoss):
     _, online, target = split(net, like)
     encoding = net[0]  # AngleEncoding: elementwise over the leading dims
     layers = [name[: -len(".weight")] for name in online if name.endswith(".weight")]
-    params = {k: v.detach().expand(seeds, *v.shape).clone().requires_grad_(True) for k, v in online.items()}
-    target = {k: v.detach().expand(seeds, *v.shape).clone() for k, v in target.items()}
+    params, target = stacked(online, seeds, trainable=True), stacked(target, seeds)
     optim = torch.optim.Adam(list(params.values()), lr=1e-3)
 
     def q(p, s):  # [seeds, B, A]
@@ -146,6 +144,11 @@ def batched_update(net, seeds: int, like: EBNNLoss):
         optim.step()
 
     return loss, step
+
+
+def stacked(tensors: dict, seeds: int, trainable: bool = False) -> dict:
+    """Each tensor copied for every seed, ``[seeds, ...]``."""
+    return {k: v.detach().expand(seeds, *v.shape).clone().requires_grad_(trainable) for k, v in tensors.items()}
 
 
 def split(net, like: EBNNLoss) -> tuple[dict, dict, dict]:
