@@ -87,6 +87,28 @@ def test_the_kept_setting_has_the_largest_mean_validation_score(tmp_path, capsys
     assert "| 0.001 | 2 | 0.650 | yes |" in table and "| 0.0001 | 2 | 0.250 |  |" in table
 
 
+def test_runs_that_differ_only_in_checkpointing_are_one_setting(tmp_path):
+    # the point_mass study's tuning: runs begun before the recipe checkpointed lack its keys; as
+    # settings they split lr 1e-3 into a one-seed group whose lucky seed was kept over the mean
+    for seed in (100, 101, 102):
+        ckpt = {} if seed == 100 else {"checkpoint": {"every": 2500, "resume": True}}
+        lucky = (0.8, 0.9, 1.0, 1.0) if seed == 100 else (0.0, 0.0, 0.0, 0.0)
+        write(tmp_path / f"lr_1e-3/{seed}", seed=seed, scores=lucky, optim={"lr": 1e-3}, **ckpt)
+        write(tmp_path / f"lr_1e-4/{seed}", seed=seed, scores=(0.2, 0.4, 0.4, 0.4), optim={"lr": 1e-4},
+              logger={"backend": "csv", "exp_name": f"run{seed}"}, **ckpt)  # fmt: skip
+    tuned, scores, best = C.kept(tmp_path)
+    assert tuned == ["optim.lr"] and best == (1e-4,)
+    assert scores[(1e-3,)] == pytest.approx([0.925, 0.0, 0.0])
+
+
+def test_settings_run_on_different_seeds_are_refused(tmp_path):
+    write(tmp_path / "lr_1e-3/100", seed=100, optim={"lr": 1e-3})
+    for seed in (100, 101):
+        write(tmp_path / f"lr_1e-4/{seed}", seed=seed, optim={"lr": 1e-4})
+    with pytest.raises(ValueError, match=r"different \(seed, theory\) pairs.*'optim.lr': 0.001\}: \[\(100, 64\)\]"):
+        C.kept(tmp_path)
+
+
 def test_a_run_that_never_scores_in_the_second_half_is_counted_stalled(tmp_path):
     write(tmp_path / "a", scores=(0.1, 0.0, 0.0, 0.0))
     write(tmp_path / "b", seed=1, scores=(0.0, 0.0, 0.0, 0.05))

@@ -160,6 +160,8 @@ def group(runs: list[Run], key=None, *, sort: bool = False) -> dict[tuple, list[
 _NOT_A_CONDITION = (
     *("seed", "run_dir", "resume", "progress", "checkpoint_every", "logging.", "hydra."),
     "learner.cache_size",  # the local quadratic Q's kept fits: the same values either way
+    # recipes/td3_ebnn.py's: a checkpointed run resumes exactly the run it would have been
+    *("checkpoint.", "logger.backend", "logger.exp_name"),
 )
 _UNUSED_BY_INDUCTIVE = ("theory_size", "theory.", "explain.")
 _INERT_UNLESS = {"planner.terminal_full_trust_error": "planner.terminal_trust_error"}  # the gate's terminal factor
@@ -223,12 +225,21 @@ def by_kind(runs: list[Run]) -> dict[tuple, list[Run]]:
 def setting_scores(members: list[Run]) -> tuple[list[str], dict[tuple, list[float]], tuple]:
     """The tuned keys (the saved settings in which ``members`` differ, seeds and theories aside),
     each setting's scores (one per run: mean validation success over its curve) and the setting
-    kept: the largest mean score, i.e. the mean over seeds and, for EBNN, over the theories."""
+    kept: the largest mean score, i.e. the mean over seeds and, for EBNN, over the theories.
+    Settings run on different seeds or theories are refused: their means would not compare."""
     tuned = [d.split(":")[0] for d in settings_that_differ(members) if not d.startswith("theory_size:")]
     scores: dict[tuple, list[float]] = {}
+    runs: dict[tuple, list[tuple[int, int]]] = {}
     for m in members:
         flat = flatten(m.settings)
-        scores.setdefault(tuple(flat.get(k) for k in tuned), []).append(float(m.success.mean()))
+        setting = tuple(flat.get(k) for k in tuned)
+        scores.setdefault(setting, []).append(float(m.success.mean()))
+        runs.setdefault(setting, []).append((m.seed, m.theory_size))
+    if len({tuple(sorted(r)) for r in runs.values()}) > 1:
+        raise ValueError(
+            f"the tuned settings ({', '.join(tuned)}) were run on different (seed, theory) pairs: "
+            + "; ".join(f"{dict(zip(tuned, k))}: {sorted(r)}" for k, r in runs.items())
+        )
     best = max(scores, key=lambda k: np.mean(scores[k]))
     return tuned, scores, best
 
