@@ -210,10 +210,11 @@ def test_the_report_says_which_tuning_folders_it_could_not_read(study, tmp_path)
     runs = R.load_runs(list(study))
     groups = R.group(runs, key=M.condition, sort=True)
     table = M.rows(groups, window=1, reps=200)
+    tuned = study[1] / "dyna"  # one setting, its seeds and theories alike (a tuning step's runs)
     cfg = OmegaConf.create({"reps": 200, "sweep_dirs": [str(study[1])], "noisy_dirs": [],
-                            "tuning_dirs": [str(study[1]), str(tmp_path / "gone")]})  # fmt: skip
+                            "tuning_dirs": [str(tuned), str(tmp_path / "gone")]})  # fmt: skip
     errors = {0.0: {5: 0.2, 8192: 0.01}, 0.2: {8192: 0.05}}
     lines = _report(cfg, groups, table, errors, {0.0: {}}, (0, 0))
     gone = lines.index(f"## Tuning: {tmp_path / 'gone'}")
     assert lines[gone + 2].startswith("Not found here")  # a step whose runs are missing is named, not dropped
-    assert f"## Tuning: {study[1]}" in lines
+    assert f"## Tuning: {tuned}" in lines
