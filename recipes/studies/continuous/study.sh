@@ -13,6 +13,8 @@
 # A finished run (its folder holds `done`) is skipped when the command is run again; a run
 # killed part-way resumes from its last checkpoint on point_mass (every 2,500 frames: exactly the
 # run it would have been) and restarts from its first frame on navigation (10,000-frame runs).
+# point_mass's runs are committed (their checkpoints are not): STUDY_DIR=recipes/results/point_mass_study
+# continues that study where the last machine left it, and reports it from the same runs.
 set -euo pipefail
 study_name=continuous
 default_steps="tune runs dyna mage report"
