@@ -104,6 +104,7 @@ def tuning_table(tune_root: Path) -> list[str]:
 
 
 BEST_SCORE = {"navigation": 1.0, "point_mass": 1000.0}  # success rate; dm_control's return bound
+SCORE_LABEL = {"navigation": "test success rate", "point_mass": "evaluation return"}
 
 
 def stalled(run: R.Run) -> bool:
@@ -215,7 +216,7 @@ def plot(by_method: dict[str, list[R.Run]], path: Path, thresholds: dict[str, fl
         ax.axhline(t, color="0.5", ls=":", lw=1)
     task = sorted({r.learner for runs in by_method.values() for r in runs})
     ax.set_xlabel("environment steps (frames)")
-    ax.set_ylabel("test score (IQM over seeds)")
+    ax.set_ylabel(f"{' / '.join(SCORE_LABEL.get(t, 'score') for t in task)} (IQM over seeds)")
     ax.set_title(f"{', '.join(task)}: EBNN-TD3 against TD3 (bands: 95% intervals)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
