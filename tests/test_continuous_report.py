@@ -137,3 +137,18 @@ def test_the_action_slopes_part_is_the_full_area_minus_the_ablations(tmp_path):
     assert "- EBNN-TD3, theory 64 minus MAGE-TD3, theory 64: 0.300 [0.300, 0.300]" in text
     part = text.split("with them minus without")[1]
     assert "- EBNN-TD3, theory 64: 0.300 [0.300, 0.300]" in part  # 0.833 - 0.533, as in the first test
+
+
+def test_the_cost_per_frame_is_read_from_each_runs_log_and_a_resume_counts_its_own_frames(tmp_path):
+    for seed, tail in ((0, "after 10000 frames, 60 s"), (1, "after 10000 frames, 30 s (resumed at 5000 frames)")):
+        write(tmp_path / f"td3/{seed}", seed=seed)
+        (tmp_path / f"td3/{seed}.log").write_text(f"[torchrl] starting\nTD3 on navigation: score 1.000 {tail}\n")
+    write(tmp_path / "ebnn/0", ebnn=True)  # no log: its method gets no cost line
+    by = C.load([tmp_path])
+    assert [C.ms_per_frame(r) for r in by["TD3"]] == [6.0, 6.0]  # 60 s / 10,000 and 30 s / 5,000 frames
+    assert C.ms_per_frame(by["EBNN-TD3, theory 64"][0]) is None
+    lines = C.cost_lines(by)
+    assert "- TD3: 6.0 [6.0, 6.0]" in lines and not any(line.startswith("- EBNN") for line in lines)
+    (tmp_path / "td3/1.log").write_text("killed part-way\n")
+    killed = C.load([tmp_path])["TD3"][1]
+    assert C.ms_per_frame(killed) is None and C.cost_lines({"TD3": [killed]}) == []

@@ -1,7 +1,8 @@
 """The real-valued-action runs' report (issue 28): ``recipes/td3_ebnn.py`` run directories (their
 ``.hydra/config.yaml`` and TorchRL's CSV log ``scalars/eval/score.csv``) grouped by method and
 theory, the curve's area and the frames to a score threshold per run, IQM over seeds with
-rliable's stratified-bootstrap 95% intervals, and each method's area minus TD3's.
+rliable's stratified-bootstrap 95% intervals, each method's area minus TD3's, and its wall time
+per environment step where the runs' logs lie beside their folders.
 
     python recipes/studies/continuous/report.py RUN_DIR [RUN_DIR ...] --out DIR [--threshold 0.8]
         [--relative-threshold 0.8] [--tuning TUNE_DIR]
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +105,34 @@ def tuning_table(tune_root: Path) -> list[str]:
     return lines
 
 
+FINISHED = re.compile(r"after (\d+) frames, (\d+) s(?: \(resumed at (\d+) frames\))?$")
+
+
+def ms_per_frame(run: R.Run) -> float | None:
+    """A run's wall time per environment step in ms: the seconds its log (``<folder>.log``, beside
+    its folder, as the study writes it) prints on its last line over the frames run in that
+    process (from the resumed checkpoint's frames, if it resumed); None without that log line."""
+    log = run.folder.with_name(run.folder.name + ".log") if run.folder is not None else None
+    lines = log.read_text().splitlines() if log is not None and log.is_file() else []
+    found = FINISHED.search(lines[-1]) if lines else None
+    if found is None:
+        return None
+    frames, seconds, resumed = int(found[1]), int(found[2]), int(found[3] or 0)
+    return 1000.0 * seconds / (frames - resumed)
+
+
+def cost_lines(by_method: dict[str, list[R.Run]]) -> list[str]:
+    """Each method's wall time per environment step (median and range over its runs), for the
+    methods whose every run has its log line; nothing if none has."""
+    costs = {name: [ms_per_frame(r) for r in runs] for name, runs in sorted(by_method.items())}
+    costs = {name: c for name, c in costs.items() if None not in c}
+    if not costs:
+        return []
+    lines = ["", "Wall time per environment step (each run's seconds over its frames, evaluations and",
+             "updates included; ms, median [min, max] over runs; the study runs two at a time):", ""]  # fmt: skip
+    return lines + [f"- {name}: {np.median(c):.1f} [{min(c):.1f}, {max(c):.1f}]" for name, c in costs.items()]
+
+
 BEST_SCORE = {"navigation": 1.0, "point_mass": 1000.0}  # success rate; dm_control's return bound
 SCORE_LABEL = {"navigation": "test success rate", "point_mass": "evaluation return"}
 
@@ -187,6 +217,7 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
                 ratio = R.estimate(lambda a, b: R.iqm(a) / R.iqm(b), frames_to[name, label], frames_to["TD3", label],
                                    reps=reps)  # fmt: skip
                 lines.append(f"- {name}: {ratio.fmt(2)}")
+    lines += cost_lines(by_method)
     if tune_root is not None:
         lines += tuning_table(tune_root)
     with atomic_write(out / "continuous.md") as f:
