@@ -152,3 +152,12 @@ def test_the_cost_per_frame_is_read_from_each_runs_log_and_a_resume_counts_its_o
     (tmp_path / "td3/1.log").write_text("killed part-way\n")
     killed = C.load([tmp_path])["TD3"][1]
     assert C.ms_per_frame(killed) is None and C.cost_lines({"TD3": [killed]}) == []
+
+
+def test_a_run_that_reaches_the_threshold_and_falls_under_a_tenth_of_it_relapsed(tmp_path):
+    write(tmp_path / "td3/0", scores=(0.0, 0.9, 0.5, 0.9))  # dipped, not under 0.08: held
+    write(tmp_path / "td3/1", seed=1, scores=(0.0, 0.9, 0.05, 0.9))  # lost it once
+    write(tmp_path / "td3/2", seed=2, scores=(0.0, 0.0, 0.0, 0.0))  # never reached it
+    runs = sorted(C.load([tmp_path])["TD3"], key=lambda r: r.seed)
+    assert [C.relapsed(r, 0.8) for r in runs] == [False, True, None]
+    assert C.relapse_lines({"TD3": runs}, "0.8", 0.8)[-1] == "- TD3: 1 of 2"

@@ -147,13 +147,30 @@ def stalled(run: R.Run) -> bool:
     return bool((run.success[len(run.success) // 2 :] <= 0.01 * BEST_SCORE[run.learner]).all())
 
 
+def relapsed(run: R.Run, threshold: float) -> bool | None:
+    """Whether a run that reached ``threshold`` later scored under a tenth of it (lost what it had
+    learned: on point_mass, the target); None if it never reached it."""
+    reached = np.flatnonzero(run.success >= threshold)
+    return None if not len(reached) else bool((run.success[reached[0] :] < 0.1 * threshold).any())
+
+
+def relapse_lines(by_method: dict[str, list[R.Run]], label: str, threshold: float) -> list[str]:
+    """Per method, how many of the runs that reached ``threshold`` :func:`relapsed`."""
+    lines = ["", f"Runs that reached {label} and later scored under a tenth of it, of those that reached it:", ""]
+    for name, runs in sorted(by_method.items()):
+        fell = [f for f in (relapsed(r, threshold) for r in runs) if f is not None]
+        lines.append(f"- {name}: {sum(fell)} of {len(fell)}")
+    return lines
+
+
 def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps: int = 2000, *,
            relative: bool = False, tune_root: Path | None = None) -> Path:  # fmt: skip
     """``continuous.md``, ``continuous_curves.csv`` and ``continuous.png`` in ``out``: per method
     the area, frames to the thresholds and the final score (IQM [95%] over seeds), the runs that
     :func:`stalled`; each method's area minus TD3's, the full EBNN-TD3 minus its ablation, EBNN-TD3
     minus each baseline on its theory; with ``relative`` the thresholds are TD3's final score and
-    ``threshold`` times it, and the frames to TD3's final score are a ratio to TD3's own; with
+    ``threshold`` times it, and the frames to TD3's final score are a ratio to TD3's own; the runs
+    that reached the lower threshold and :func:`relapsed`; the :func:`cost_lines`; with
     ``tune_root`` the tuning tables."""
     out.mkdir(parents=True, exist_ok=True)
     if relative and "TD3" not in by_method:
@@ -217,6 +234,7 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
                 ratio = R.estimate(lambda a, b: R.iqm(a) / R.iqm(b), frames_to[name, label], frames_to["TD3", label],
                                    reps=reps)  # fmt: skip
                 lines.append(f"- {name}: {ratio.fmt(2)}")
+    lines += relapse_lines(by_method, *list(thresholds.items())[-1])  # the lower threshold
     lines += cost_lines(by_method)
     if tune_root is not None:
         lines += tuning_table(tune_root)
