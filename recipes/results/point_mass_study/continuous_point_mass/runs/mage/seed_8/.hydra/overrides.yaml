@@ -1,0 +1,15 @@
+- ebnn.enabled=false
+- mage.enabled=true
+- ebnn.theory_size=16384
+- optim.lr=0.0003
+- mage.td_coef=5.0
+- seed=8
+- env.name=point_mass
+- env.frame_skip=8
+- collector.total_frames=50000
+- logger.eval_iter=2500
+- logger.eval_episodes=10
+- checkpoint.every=2500
+- checkpoint.resume=true
+- logger.backend=csv
+- progress=false
