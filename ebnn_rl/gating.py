@@ -111,9 +111,15 @@ class TheoryTrust:
     ``[*B, 1]``: the mean error of the ``neighbours`` nearest stored states in the metric
     ``‖wrap(x_i − x) / σ‖`` (``σ = feature_scale``, angles on the circle), against
     ``max_error`` and ``full_trust_error``. Before any step is fitted nothing has been measured,
-    and the trust is the prior ``c₀`` at every state (``0`` by default: a theory is trusted only
-    once measured; ``1``: it is acted on until its first real steps say otherwise); the terminal
-    factor is ``c₀`` too until a terminal step has been seen.
+    and the trust is the prior ``c₀`` at every state (``0``: a theory is trusted only once
+    measured; ``1``: it is acted on until its first real steps say otherwise); the terminal factor
+    is ``c₀`` too until a terminal step has been seen.
+
+    The defaults of ``full_trust_error``, ``terminal_full_trust_error``, ``prior_trust`` and
+    ``measure`` are the gated learner's tuned values (``recipes/config/planner/gated.yaml``, every
+    setting tried in ``recipes/results/model_based.md``). ``max_error`` (tuned 0.2 there) and
+    ``terminal_max_error`` (1.0 there: a reward head that predicts nothing where the reward is
+    ±1) are in the task's units, so they have no default.
 
     Args:
         explainer: the :class:`~ebnn_rl.transforms.ModelJacobianExplainer` that explained the
@@ -131,10 +137,10 @@ class TheoryTrust:
             prediction there: zero-mean noise averages out, a bias does not.
     """
 
-    def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.0, neighbours: int = 10,
+    def __init__(self, explainer, *, max_error: float, full_trust_error: float = 0.05, neighbours: int = 10,
                  feature_scale=1.0, terminal_max_error: float | None = None,
-                 terminal_full_trust_error: float = 0.0, prior_trust: float = 0.0,
-                 measure: str = "error"):  # fmt: skip
+                 terminal_full_trust_error: float = 0.5, prior_trust: float = 0.5,
+                 measure: str = "bias"):  # fmt: skip
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
         terminal_trust(torch.zeros(1), terminal_max_error, terminal_full_trust_error)  # and these
         self.prior_trust = _check_prior(prior_trust)

@@ -61,7 +61,9 @@ class LocalQuadraticQ(nn.Module):
         num_actions: ``A``.
         neighbours: ``l``, instances fitted with values and slopes (paper: 3).
         inductive_neighbours: ``k >= l``, instances whose values enter as slopes lose trust.
-        ridge: ``ρ_H``.
+        ridge: ``ρ_H``. The defaults of ``inductive_neighbours`` and ``ridge`` are generic
+            starting points; the navigation task's tuned values (20 and 0.1) are in
+            ``recipes/config/learner/local_quadratic.yaml``.
         linear_ridge: ``ρ_b``.
         feature_scale: ``σ``, a scalar or one per state entry.
         angle_dims: state entries that are angles.

@@ -47,7 +47,8 @@ class EBNNLoss(LossModule):
     Args:
         value_network: observations -> action values, e.g. a ``QValueActor`` (a plain module
             is wrapped to read ``observation`` and write ``action_value``).
-        slope_coef: ``β``; a buffer, so ``loss.slope_coef = 0.1`` schedules it.
+        slope_coef: ``β``; a buffer, so ``loss.slope_coef = 0.3`` schedules it. The default is the
+            neural Q's tuned value on the navigation task (``recipes/config/learner/mlp.yaml``).
         weighting: ``"lob"`` weights slopes by ``("ebnn", "slope_weight")`` (``C_t``);
             ``"uniform"`` by 1; ``"none"`` drops them (purely inductive: the value loss alone,
             with value targets only, so no theory or explanation is needed).
@@ -99,7 +100,7 @@ class EBNNLoss(LossModule):
         self,
         value_network: TensorDictModuleBase | torch.nn.Module,
         *,
-        slope_coef: float = 1.0,
+        slope_coef: float = 0.1,
         weighting: str = "lob",
         action_space: str | None = None,
         delay_value: bool = True,
@@ -108,8 +109,8 @@ class EBNNLoss(LossModule):
     ):
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
-        if not float(slope_coef) >= 0:
-            raise ValueError(f"slope_coef must be non-negative, got {slope_coef!r}")
+        if not 0 <= float(slope_coef) < float("inf"):
+            raise ValueError(f"slope_coef must be non-negative and finite, got {slope_coef!r}")
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
         if input_gradient not in _INPUT_GRADIENTS:

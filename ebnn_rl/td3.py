@@ -35,7 +35,7 @@ class _ActionSlopes:
     _SLOPE_KEYS = ("model_jacobian", "reward_gradient", "model_action_jacobian", "reward_action_gradient",
                    "slope_weight")  # fmt: skip
 
-    def __init__(self, actor_network, critic, *, slope_coef: float = 1.0, action_slope_coef: float | None = None,
+    def __init__(self, actor_network, critic, *, slope_coef: float = 0.1, action_slope_coef: float | None = None,
                  **loss_kwargs):  # fmt: skip
         super().__init__(actor_network, critic, **loss_kwargs)
         action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
@@ -138,7 +138,8 @@ class EBNNTD3Loss(_ActionSlopes, TD3Loss):
     Args:
         actor_network, qvalue_network: as ``TD3Loss``'s; the critic reads ``observation`` and
             ``action`` (``set_keys`` renames them) and must be differentiable in both.
-        slope_coef: ``β_s``.
+        slope_coef: ``β_s``. The default is a generic starting point (the point_mass study's kept
+            value); each task's tuned one is in ``recipes/config/td3/task/<task>.yaml``.
         action_slope_coef: ``β_a`` (default ``β_s``; ``0`` fits the state slopes only, the ablation).
         **td3_kwargs: ``TD3Loss``'s (``action_spec`` or ``bounds``, ``num_qvalue_nets``,
             ``policy_noise``, ...). The value estimator must be TD(0), TD3's default.

@@ -1,17 +1,17 @@
 """TorchRL's own TD3 recipe (pytorch/rl ``sota-implementations/td3/td3.py``) on a real-valued-action
-task, with EBNN swapped in (issue 28): the same collector, replay buffer, ``value_loss`` /
-``actor_loss`` calls, delayed actor updates, ``SoftUpdate`` and logger. What EBNN changes is
-marked ``# EBNN``: a state-action theory ``M(s, a)``, its explanation on buffer writes (episodes
-held until they end, then explained and weighted whole) and ``EBNNTD3Loss`` for ``TD3Loss``.
-``ebnn.enabled=false`` runs TorchRL's TD3 itself, for comparison; with ``dyna.enabled=true``
-Dyna-TD3 (imagined transitions through the same theory) and with ``mage.enabled=true`` the MAGE
-critic (the TD error's action gradient through the theory), the issue's baselines.
+task, with EBNN swapped in: the same collector, replay buffer, ``value_loss`` / ``actor_loss``
+calls, delayed actor updates, ``SoftUpdate`` and logger. What EBNN changes is marked ``# EBNN``: a
+state-action theory ``M(s, a)``, its explanation on buffer writes (episodes held until they end,
+then explained and weighted whole) and ``EBNNTD3Loss`` for ``TD3Loss``. The task and the method are
+config groups (``recipes/config/td3/``) whose defaults are the study's reported conditions:
 
-    python recipes/td3_ebnn.py [ebnn.enabled=false [dyna.enabled=true | mage.enabled=true]]
-        [env.name=point_mass env.frame_skip=8 [checkpoint.every=2500 checkpoint.resume=true]]
+    python recipes/td3_ebnn.py [task=navigation|point_mass] [method=ebnn|ebnn_weak|ebnn_state_slopes|td3|dyna|mage]
 
-On point_mass a run can keep checkpoints (``checkpoint.every`` frames) and, run again with
-``checkpoint.resume=true`` after a kill, continues from its last one exactly as if never stopped.
+``method=td3`` is TorchRL's TD3 itself, the same loop; ``dyna`` Dyna-TD3 (imagined transitions
+through the same theory) and ``mage`` the MAGE critic (the TD error's action gradient through the
+theory), the baselines. On point_mass a run keeps checkpoints (``checkpoint.every`` frames) and,
+run again with ``checkpoint.resume=true`` after a kill, continues from its last one exactly as if
+never stopped.
 """
 
 from __future__ import annotations
@@ -276,7 +276,7 @@ def truncate_logs(log_dir: Path, frames: int) -> None:
             csv.writer(f).writerows(rows)
 
 
-@hydra.main(config_path="config", config_name="td3_ebnn", version_base="1.3")
+@hydra.main(config_path="config/td3", config_name="td3_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
     torch.manual_seed(cfg.seed)
     if cfg.env.name == "navigation":

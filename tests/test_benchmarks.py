@@ -28,8 +28,8 @@ def test_script_imports_and_has_main(name):
 def test_bench_td3_times_the_recipes_own_config():
     bench = importlib.import_module("bench_td3")
     cfg = bench.recipe_config()
-    recipe = OmegaConf.load(Path(__file__).parents[1] / "recipes" / "config" / "td3_ebnn.yaml")
-    assert set(cfg.env) == set(recipe.env) and set(cfg.network) == set(recipe.network)
+    recipe = OmegaConf.load(Path(__file__).parents[1] / "recipes" / "config" / "td3" / "td3_ebnn.yaml")
+    assert cfg.env.name == "navigation" and set(cfg.network) == set(recipe.network)  # the default task
     assert cfg.exploration.sigma == 0.3 and cfg.network == recipe.network
     env = bench.make_env(cfg, 0)  # the call the old hand-written config failed
     assert env.observation_spec["observation"].shape[-1] == 4

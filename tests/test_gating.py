@@ -18,6 +18,13 @@ from ebnn_rl.transforms import ModelJacobianExplainer
 LOOKAHEAD = dict(gamma=0.8, num_actions=A, terminal_reward=0.5)
 
 
+def simple_trust(explain, **kwargs) -> TheoryTrust:
+    """A trust whose golden values are easy to work by hand: ``e_full = 0``, ``c₀ = 0``, the mean
+    error as the measure (the defaults are the tuned gated learner's)."""
+    simple = dict(full_trust_error=0.0, terminal_full_trust_error=0.0, prior_trust=0.0, measure="error")
+    return TheoryTrust(explain, **{**simple, **kwargs})
+
+
 def wrong_right_of_zero(obs, action):
     """``dynamics``, but 0.3 off in y for x > 0."""
     nxt, reward = dynamics(obs, action)
@@ -62,21 +69,21 @@ def test_the_trust_of_a_state_follows_the_theorys_measured_error_there():
     states = grid()
     actions = torch.arange(len(states)) % 4  # the four axis moves
     explain, data = explained(wrong_right_of_zero, states, actions)
-    trust = TheoryTrust(explain, max_error=0.6, neighbours=3).fit(data)
+    trust = simple_trust(explain, max_error=0.6, neighbours=3).fit(data)
     assert torch.allclose(trust.errors, torch.where(states[:, 0] > 0, 0.3, 0.0).double())  # E2: ‖(0, 0.3)‖
     c = trust(torch.tensor([[-0.8, 0.0], [0.8, 0.0]]))
     assert torch.allclose(c, torch.tensor([[1.0], [0.5]]))  # 1 − 0.3 / 0.6 on the right
     batched = trust(torch.tensor([[[0.8, 0.5], [-0.5, -0.5]]]))
     assert batched.shape == (1, 2, 1) and torch.allclose(batched, torch.tensor([[[0.5], [1.0]]]))
     assert not trust.trusts_nothing()
-    assert TheoryTrust(explain, max_error=0.29, neighbours=3).fit(data[states[:, 0] > 0]).trusts_nothing()
+    assert simple_trust(explain, max_error=0.29, neighbours=3).fit(data[states[:, 0] > 0]).trusts_nothing()
 
 
 def test_a_reward_head_wrong_at_the_goal_is_distrusted_there():
     states = torch.tensor([[0.9, 0.0], [0.95, 0.1], [-0.5, 0.0], [-0.6, 0.1]])
     actions = torch.tensor([0, 0, 1, 1])  # the first two step past x = 1: reward +1, predicted 0
     explain, data = explained(lambda o, a: (dynamics(o, a)[0], torch.zeros(len(o), 1)), states, actions)
-    trust = TheoryTrust(explain, max_error=0.5, neighbours=2).fit(data)
+    trust = simple_trust(explain, max_error=0.5, neighbours=2).fit(data)
     assert torch.equal(trust.errors, torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=torch.float64))
     assert torch.equal(trust(torch.tensor([[0.92, 0.05], [-0.55, 0.05]])), torch.tensor([[0.0], [1.0]]))
 
@@ -98,8 +105,8 @@ def test_the_terminal_factor_distrusts_a_reward_head_that_predicts_nothing_where
     actions = torch.tensor([0, 0, 1, 1, 1])  # the first two step past x = 1: reward +1, predicted 0
     explain, data = explained(lambda o, a: (dynamics(o, a)[0], torch.zeros(len(o), 1)), states, actions)
     data["next", "terminated"] = data["next", "reward"] > 0
-    local = TheoryTrust(explain, max_error=0.5, neighbours=2).fit(data)
-    gated = TheoryTrust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
+    local = simple_trust(explain, max_error=0.5, neighbours=2).fit(data)
+    gated = simple_trust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
     gated.fit(data)
     far = torch.tensor([[-0.55, 0.05]])
     assert local(far).item() == 1.0 and gated(far).item() == 0.0 and gated.trusts_nothing()
@@ -107,7 +114,7 @@ def test_the_terminal_factor_distrusts_a_reward_head_that_predicts_nothing_where
     halfway = lambda o, a: (dynamics(o, a)[0], 0.5 * dynamics(o, a)[1])  # noqa: E731
     explain, data = explained(halfway, states, actions)
     data["next", "terminated"] = data["next", "reward"] > 0
-    gated = TheoryTrust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
+    gated = simple_trust(explain, max_error=0.5, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
     assert gated.fit(data).terminal == 1.0 and gated(far).item() == 1.0
     with pytest.raises(KeyError, match="terminated"):
         gated.fit(data.exclude(("next", "terminated")))
@@ -117,14 +124,14 @@ def test_the_trust_measures_angles_on_the_circle():
     states = torch.tensor([[math.pi - 0.05, 0.0], [0.0, 0.0]])
     model = lambda o, a: (dynamics(o, a)[0] + torch.tensor([0.0, 0.4]) * (o[:, :1] > 1), dynamics(o, a)[1])  # noqa: E731
     explain, data = explained(model, states, torch.tensor([1, 1]), angle_dims=(0,))
-    trust = TheoryTrust(explain, max_error=0.8, neighbours=1).fit(data)
+    trust = simple_trust(explain, max_error=0.8, neighbours=1).fit(data)
     # −π + 0.05 is 0.1 from π − 0.05 on the circle (the badly predicted step), π − 0.05 from 0
     assert torch.allclose(trust(torch.tensor([[-math.pi + 0.05, 0.0]])), torch.tensor([[0.5]]))
 
 
 def test_an_unfitted_trust_trusts_nothing_and_bad_data_is_refused():
     explain, data = explained(dynamics, grid(2), torch.zeros(4, dtype=torch.long))
-    trust = TheoryTrust(explain, max_error=0.5)
+    trust = simple_trust(explain, max_error=0.5)
     assert trust.trusts_nothing() and torch.equal(trust(torch.zeros(3, 2)), torch.zeros(3, 1))
     with pytest.raises(KeyError, match="predicted_observation"):
         trust.fit(transitions(grid(2), torch.zeros(4, dtype=torch.long)))
@@ -132,7 +139,7 @@ def test_an_unfitted_trust_trusts_nothing_and_bad_data_is_refused():
         trust.fit(data.reshape(2, 2))
     for bad in (dict(neighbours=0), dict(feature_scale=0.0), dict(full_trust_error=0.5)):
         with pytest.raises(ValueError):
-            TheoryTrust(explain, **{"max_error": 0.5, **bad})
+            simple_trust(explain, **{"max_error": 0.5, **bad})
 
 
 def test_the_prior_trust_holds_until_the_theory_is_measured():
@@ -141,7 +148,7 @@ def test_the_prior_trust_holds_until_the_theory_is_measured():
     explain, data = explained(wrong_right_of_zero, states, actions)
     data["next", "terminated"] = torch.zeros(4, 1, dtype=torch.bool)
     args = dict(max_error=0.6, neighbours=2, terminal_max_error=1.0, terminal_full_trust_error=0.5)
-    trust = TheoryTrust(explain, prior_trust=0.75, **args)
+    trust = simple_trust(explain, prior_trust=0.75, **args)
     assert not trust.trusts_nothing() and torch.equal(trust(torch.zeros(3, 2)), torch.full((3, 1), 0.75))
     # measured: the states' own errors (0.3 right of 0: c = 0.5; 0 left: 1), times the terminal
     # factor, still the prior (no terminal step seen yet)
@@ -152,14 +159,14 @@ def test_the_prior_trust_holds_until_the_theory_is_measured():
     data["next", "terminated"][0] = True
     assert trust.fit(data).terminal == 1.0
     assert torch.allclose(trust(torch.tensor([[0.92, 0.05], [-0.55, 0.05]])), torch.tensor([[0.5], [1.0]]))
-    # the default prior 0: nothing trusted before the first fit, nor without a terminal step seen
-    default = TheoryTrust(explain, **args)
+    # the prior 0: nothing trusted before the first fit, nor without a terminal step seen
+    default = simple_trust(explain, **args)
     assert default.trusts_nothing() and torch.equal(default(torch.zeros(1, 2)), torch.zeros(1, 1))
     data["next", "terminated"][0] = False
     assert default.fit(data).terminal == 0.0 and default.trusts_nothing()
     for bad in (-0.1, 1.5):
         with pytest.raises(ValueError, match="prior_trust"):
-            TheoryTrust(explain, prior_trust=bad, **args)
+            simple_trust(explain, prior_trust=bad, **args)
 
 
 def test_the_bias_measure_lets_zero_mean_noise_average_out_and_keeps_a_bias():
@@ -176,7 +183,7 @@ def test_the_bias_measure_lets_zero_mean_noise_average_out_and_keeps_a_bias():
 
     explain, data = explained(noisy_right_biased_left, states, actions)
     args = dict(max_error=0.6, neighbours=2)
-    error, bias = TheoryTrust(explain, **args).fit(data), TheoryTrust(explain, measure="bias", **args).fit(data)
+    error, bias = simple_trust(explain, **args).fit(data), simple_trust(explain, measure="bias", **args).fit(data)
     probe = torch.tensor([[0.52, 0.0], [-0.52, 0.0]])
     assert torch.allclose(error(probe), torch.tensor([[0.5], [0.5]]))  # 1 − 0.3 / 0.6 on both sides
     assert torch.allclose(bias(probe), torch.tensor([[1.0], [0.5]]))  # the noise gone, the bias kept
@@ -192,13 +199,13 @@ def test_the_bias_measure_lets_zero_mean_noise_average_out_and_keeps_a_bias():
     with pytest.raises(ValueError, match="residual"):
         residual_error(torch.zeros(3, 1))
     with pytest.raises(ValueError, match="measure"):
-        TheoryTrust(explain, measure="variance", **args)
+        simple_trust(explain, measure="variance", **args)
 
 
 def test_with_a_perfect_theory_the_gated_policy_acts_as_lookahead():
     states = grid()
     explain, data = explained(dynamics, states, torch.arange(len(states)) % A)
-    trust = TheoryTrust(explain, max_error=0.1).fit(data)
+    trust = simple_trust(explain, max_error=0.1).fit(data)
     q = q_toward([2.0, 0.1])
     gated = GatedPolicy(dynamics, q, trust, 2, **LOOKAHEAD)
     lookahead = LookaheadPolicy(dynamics, q, 2, **LOOKAHEAD)
@@ -214,7 +221,7 @@ def test_where_the_theory_is_trusted_nowhere_the_gated_policy_is_the_learned_q_a
         raise AssertionError("the theory was asked")
 
     explain, data = explained(wrong_right_of_zero, grid(), torch.arange(36) % 4)
-    trust = TheoryTrust(explain, max_error=0.2).fit(data[data["observation"][:, 0] > 0])  # every error 0.3
+    trust = simple_trust(explain, max_error=0.2).fit(data[data["observation"][:, 0] > 0])  # every error 0.3
     q = q_toward([2.0, 0.1])
     queries = torch.rand(20, 2) * 2 - 1
     assert torch.equal(GatedPolicy(theory, q, trust, 2, **LOOKAHEAD).values(queries), q(queries))
@@ -222,7 +229,7 @@ def test_where_the_theory_is_trusted_nowhere_the_gated_policy_is_the_learned_q_a
 
 def test_in_between_the_gated_values_mix_lookahead_and_q_by_the_trust():
     explain, data = explained(wrong_right_of_zero, grid(), torch.arange(36) % 4)
-    trust = TheoryTrust(explain, max_error=0.6, neighbours=1).fit(data)
+    trust = simple_trust(explain, max_error=0.6, neighbours=1).fit(data)
     q = q_toward([2.0, 0.1])
     queries = torch.tensor([[-0.7, 0.2], [0.7, 0.2], [0.5, -0.5]])
     c = trust(queries)
@@ -265,3 +272,18 @@ def test_dyna_keeps_each_rollout_with_the_trust_of_its_start():
                               trust=Constant(0.0))(starts, 0.1, first_traj_id=0)  # fmt: skip
     assert nothing.batch_size.numel() == 0 and ("next", "reward") in nothing.keys(True)
     assert torch.equal(torch.random.get_rng_state(), before)  # nothing drawn: the run's RNG is a run without Dyna
+
+
+def test_the_trusts_defaults_are_the_tuned_gated_learners():
+    import inspect
+
+    import yaml
+
+    from recipes.studies.tuning import CONFIG
+
+    gated = yaml.safe_load((CONFIG / "planner" / "gated.yaml").read_text())
+    defaults = {k: p.default for k, p in inspect.signature(TheoryTrust).parameters.items()}
+    assert defaults["full_trust_error"] == gated["full_trust_error"]
+    assert defaults["terminal_full_trust_error"] == gated["terminal_full_trust_error"]
+    assert defaults["prior_trust"] == gated["prior_trust"] and defaults["measure"] == gated["trust_measure"]
+    assert defaults["neighbours"] == gated["trust_neighbours"]

@@ -62,7 +62,7 @@ def explained_episode(T=5, observation="observation") -> TensorDict:
 
 
 def given_loss(net, **kw) -> EBNNLoss:
-    loss = EBNNLoss(net, **kw)
+    loss = EBNNLoss(net, **{"slope_coef": 1.0, **kw})  # β = 1: the golden values' own
     loss.make_value_estimator(PrecomputedTargets())
     return loss
 
@@ -164,7 +164,7 @@ def test_targets_come_from_the_target_network():
     # with delay_value, Q̂ and ∇̂ bootstrap from the target parameters, which only SoftUpdate moves
     td = explained_episode()
     net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5))
-    loss = EBNNLoss(net, delay_value=True)
+    loss = EBNNLoss(net, delay_value=True, slope_coef=1.0)
     target_net = copy.deepcopy(net)
     with torch.no_grad():
         for p in loss.value_network_params.values(True, True):
@@ -264,7 +264,7 @@ def test_every_value_estimator_works_or_raises():
 
     td = explained_episode(T=6)
     for value_type, lmbda in ((ValueEstimators.TD0, 0.0), (ValueEstimators.TD1, 1.0), (ValueEstimators.TDLambda, 0.3)):
-        loss = EBNNLoss(actor(), delay_value=False)
+        loss = EBNNLoss(actor(), delay_value=False, slope_coef=1.0)
         extra = {"lmbda": lmbda} if value_type is ValueEstimators.TDLambda else {}
         loss.make_value_estimator(value_type, gamma=0.9, **extra)  # DQNLoss's call (main: refused the enum)
         est = loss.value_estimator

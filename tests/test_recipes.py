@@ -332,24 +332,14 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
 @pytest.mark.parametrize(
     "overrides, name",
     [
-        (["ebnn.enabled=false"], "TD3 on navigation"),  # TorchRL's own TD3, the same loop
+        (["method=td3"], "TD3 on navigation"),  # TorchRL's own TD3, the same loop
         ([], "EBNN-TD3 on navigation"),
-        (
-            ["env.name=point_mass", "env.max_episode_steps=100", "env.frame_skip=4", "ebnn.action_slope_coef=0"],
-            "EBNN-TD3 on point_mass",
-        ),
-        (["ebnn.enabled=false", "dyna.enabled=true", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
-        (
-            [
-                "ebnn.enabled=false",
-                "dyna.enabled=true",
-                "dyna.rollouts=20",
-                "env.name=point_mass",
-                "env.max_episode_steps=100",
-            ],
-            "Dyna-TD3 on point_mass",
-        ),
-        (["ebnn.enabled=false", "mage.enabled=true"], "MAGE-TD3 on navigation"),
+        (["task=point_mass", "env.max_episode_steps=100", "env.frame_skip=4", "method=ebnn_state_slopes",
+          "checkpoint.every=0"], "EBNN-TD3 on point_mass"),  # fmt: skip
+        (["method=dyna", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
+        (["method=dyna", "dyna.rollouts=20", "task=point_mass", "env.max_episode_steps=100", "checkpoint.every=0"],
+         "Dyna-TD3 on point_mass"),  # fmt: skip
+        (["method=mage"], "MAGE-TD3 on navigation"),
     ],
 )
 def test_torchrl_td3_recipe_runs_with_ebnn_swapped_in(tmp_path, overrides, name):

@@ -54,7 +54,7 @@ ebnn:
   enabled: true
   theory_size: 8192           # examples per action of the domain theory (trained first if missing)
   weighting: lob              # lob | uniform | none (none: DQN's own targets with EBNN's loss, no theory)
-  slope_coef: 1.0
+  slope_coef: 0.1            # the neural Q's tuned value (learner/mlp.yaml: the same Q network, the same task)
 
 compile:
   compile: false

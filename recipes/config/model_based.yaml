@@ -7,7 +7,6 @@ defaults:
 fig4_dirs: [multirun/fig4]                   # EBNN (LOB*), the ends' uniform runs, the inductive learner
 sweep_dirs: [multirun/model_based]           # Dyna, lookahead, uniform middle, neural planners (today's code)
 noisy_dirs: [multirun/model_based_noisy]     # everything under actuation noise
-tuning_dirs: [multirun/tune_dyna, multirun/tune_lookahead, multirun/tune_gated, multirun/tune_gated_terminal, multirun/tune_gated_prior, multirun/tune_gated_measure]
 results_dir: recipes/results
 overwrite: false
 fig3c: recipes/results/fig3c.csv             # held-out errors of the theories (x axis)

@@ -1,21 +1,75 @@
-"""The setting a tuning sweep kept, as Hydra overrides for the next step of the study.
+"""The setting a tuning sweep kept, written into the config file it tunes.
 
-python recipes/studies/tuned.py multirun/tune_inductive    # -> learner.inductive_neighbours=40 learner.ridge=0.1
+    python recipes/studies/tuned.py multirun/tune_inductive           # prints learner.inductive_neighbours=20 learner.ridge=0.1
+    python recipes/studies/tuned.py --write multirun/tune_inductive   # and writes them into config/learner/local_quadratic.yaml
+    python recipes/studies/tuned.py --table recipes/results/model_based_tuning.md multirun/tune_dyna multirun/tune_lookahead
+        # every setting each sweep tried, with the one kept (the tables tests/test_reported_defaults.py reads)
+
+With ``--write`` each kept value goes into the file that holds it for the runs' condition (a
+``learner.*`` key into the chosen learner's group file, ``planner.*`` into the planner's, any
+other into ``train.yaml``; :func:`recipes.studies.tuning.write_kept`), so the next step and the
+reported runs compose it by default.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
+from pathlib import Path
 
+import yaml
+
+from ebnn_rl.io import atomic_write
 from recipes.studies import common as R
+from recipes.studies.tuning import CONFIG, write_kept
 
 
-def main(argv: list[str]) -> None:
-    if len(argv) != 1:
-        raise SystemExit("usage: python recipes/studies/tuned.py <tuning sweep directory>")
-    kept = R.kept_setting(R.load_runs(argv))
+def choices(run: R.Run) -> dict:
+    """The config groups a run composed (``{group: option}``), from its ``.hydra/hydra.yaml``."""
+    hydra_yaml = Path(run.folder) / ".hydra" / "hydra.yaml"
+    if not hydra_yaml.exists():
+        raise FileNotFoundError(f"{hydra_yaml}: the run's config choices are needed to know which file a key lives in")
+    return dict(yaml.safe_load(hydra_yaml.read_text())["hydra"]["runtime"]["choices"])
+
+
+def write_tables(sweep_dirs: list[str], out: Path) -> None:
+    """One ``## Tuning: <sweep>`` section per sweep (its folder's name: the sweep file), each with
+    :func:`recipes.studies.common.tuning_table`; a sweep with no runs is refused, never skipped."""
+    lines = [f"# {out.stem.replace('_', ' ').capitalize()}", "",
+             "Every setting each tuning sweep tried (validation starts, tuning seeds, never the test starts), the "
+             "score a setting is kept by (the mean over its runs of each run's mean validation success over "
+             "its curve) and the one kept, which the sweep's config file holds as its default.",
+             f"Regenerate: `python recipes/studies/tuned.py --table {out.name} SWEEP_DIR ...`."]  # fmt: skip
+    for sweep in map(Path, sweep_dirs):
+        runs = R.load_runs([sweep])
+        if not runs:
+            raise FileNotFoundError(f"no runs (metrics.csv) below {sweep}")
+        lines += ["", f"## Tuning: {sweep.name}", *R.tuning_table(runs)]
+    with atomic_write(out) as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweep_dirs", nargs="+", help="a tuning sweep's directory (one learner and weighting); "
+                        "with --table, one or more")
+    parser.add_argument("--write", action="store_true", help="write the kept values into the config files")
+    parser.add_argument("--config", type=Path, default=CONFIG, help="the config folder written (default: the recipes')")
+    parser.add_argument("--table", type=Path, help="write every setting the sweeps tried, the kept one marked, here")
+    args = parser.parse_args(argv)
+    if args.table:
+        write_tables(args.sweep_dirs, args.table)
+        return
+    if len(args.sweep_dirs) != 1:
+        parser.error("one tuning sweep at a time (or --table for several)")
+    runs = R.load_runs(args.sweep_dirs)
+    if not runs:
+        parser.error(f"no runs (metrics.csv) below {args.sweep_dirs[0]}")
+    kept = R.kept_setting(runs)
+    if args.write:
+        for line in write_kept(kept, choices(runs[0]), args.config / "train.yaml"):
+            print(f"wrote {line}", flush=True)
     print(" ".join(f"{key}={value}" for key, value in kept.items()))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

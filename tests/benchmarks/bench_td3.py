@@ -1,5 +1,5 @@
 """One critic update of TorchRL's TD3 recipe with EBNN swapped in (``EBNNTD3Loss``), against
-TorchRL's own TD3 critic update, side by side in one run (issue 28: each method's cost).
+TorchRL's own TD3 critic update, side by side in one run: each method's cost.
 
     python tests/benchmarks/bench_td3.py [--batch 256] [--threads 1] [--repeats 100] [--compile]
 
@@ -12,7 +12,7 @@ explanation itself is paid once per stored step, on write; its cost per step is 
 Each is timed with ``TD3Loss``'s ``vmap`` over the twin critics (its default) and with its
 ``deactivate_vmap=True`` loop (the slope term's critic calls follow the same switch), and with
 ``--compile`` under ``torch.compile`` as well (TorchRL's TD3 recipe's ``compile`` flag). The config
-is the recipe's own (``recipes/config/td3_ebnn.yaml``), so the two cannot drift apart.
+is the recipe's own (``recipes/config/td3/``, its default task and method), so the two cannot drift apart.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from recipes.td3_ebnn import make_env, make_td3_agent
 def recipe_config():
     """``recipes/td3_ebnn.py``'s own config (navigation, its networks), so the benchmark cannot
     drift from the recipe it times; broader exploration noise to fill the buffer."""
-    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(CONFIG / "td3"), version_base="1.3"):
         return compose("td3_ebnn", overrides=["exploration.sigma=0.3"])
 
 

@@ -2,7 +2,7 @@
 name: mlp
 hidden: 64
 lr: 0.003                   # the tuning protocol's pick (sweep/tune_mlp_inductive.yaml: 3e-4, 1e-3, 3e-3)
-slope_coef: 0.1            # the tuning protocol's pick (sweep/tune_mlp_ebnn.yaml: 0.1, 1, 10); the Fig. 4 study passes it too
+slope_coef: 0.1            # kept by sweep/tune_mlp_ebnn.yaml (0.1, 1, 10), which writes it here
 updates_per_sweep: 20       # gradient steps per replay sweep
 slices: 16                  # [slices, T] batches from SliceSampler
 slice_len: 8

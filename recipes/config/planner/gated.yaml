@@ -2,14 +2,15 @@
 # per state (the mean E2 error of the `trust_neighbours` nearest stored steps), gives the trust
 # c(s) = clamp((trust_error − ē(s)) / (trust_error − full_trust_error), 0, 1); the run acts on
 # c·Q_lookahead + (1 − c)·Q and keeps each Dyna rollout with probability c of its start state.
-# With weighting=lob the slopes keep LOB*. The lookahead's and Dyna's settings are theirs as tuned
-# (recipes/results/model_based.md); the trust's are tuned by sweep/tune_gated.yaml.
+# With weighting=lob the slopes keep LOB*. The lookahead's and Dyna's settings are theirs, inherited
+# from planner/lookahead.yaml and planner/dyna.yaml (lookahead's terminal_reward wins the name; Dyna's
+# is dyna_terminal_reward below); the trust's are what sweep/tune_gated*.yaml kept.
+defaults:
+  - dyna
+  - lookahead
+  - _self_
 name: gated
-depth: 2
-terminal_reward: 0.75         # the lookahead's
-rollouts: 8
-horizon: 8
-dyna_terminal_reward: 0.5     # Dyna's
+dyna_terminal_reward: 0.5     # planner/dyna.yaml's terminal_reward (a test holds them equal)
 trust_error: 0.2              # e_gate: a neighbourhood's mean error at which the theory is trusted no more
 full_trust_error: 0.05        # e_full: ... at or below which it is trusted fully
 trust_neighbours: 10

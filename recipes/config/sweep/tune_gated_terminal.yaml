@@ -4,8 +4,8 @@
 # with the trust's two errors as sweep/tune_gated.yaml kept them (e_gate 0.2, e_full 0.05), scored
 # alike: the mean over theories 13, 202 and 8192, validation starts, tuning seeds 100-102, 60
 # episodes. The factor off is the first step's kept setting (its runs score the comparison).
-#   python recipes/train.py -m +sweep=tune_gated_terminal planner.trust_error=0.2 planner.full_trust_error=0.05
-# (the first step's kept trust on the command line, as recipes/studies/model_based/study.sh passes it)
+#   python recipes/train.py -m +sweep=tune_gated_terminal
+# (the first step's kept trust is planner/gated.yaml's: recipes/studies/tuned.py --write put it there)
 defaults:
   - tune_gated
 hydra:

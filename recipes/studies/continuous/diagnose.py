@@ -21,7 +21,7 @@ BANDS = {"far (r < 1e-3)": (0.0, 1e-3), "near (1e-3 <= r < 0.5)": (1e-3, 0.5), "
 
 
 def theories(sizes=(16384, 64)) -> None:
-    cfg = OmegaConf.load(Path(__file__).parents[2] / "config" / "td3_ebnn.yaml").ebnn
+    cfg = OmegaConf.load(Path(__file__).parents[2] / "config" / "td3" / "td3_ebnn.yaml").ebnn
     data = held_out("point_mass", frame_skip=8)
     r = data["next", "reward"]
     for size in sizes:

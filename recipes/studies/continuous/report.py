@@ -6,7 +6,9 @@ per environment step where the runs' logs lie beside their folders.
 
     python recipes/studies/continuous/report.py RUN_DIR [RUN_DIR ...] --out DIR [--threshold 0.8]
         [--relative-threshold 0.8] [--tuning TUNE_DIR]
-    python recipes/studies/continuous/report.py --kept TUNE_DIR/METHOD   # the kept setting, as overrides
+    python recipes/studies/continuous/report.py --kept TUNE_DIR/METHOD [--write TASK_FILE]
+        # the kept setting, as overrides; with --write also written into the task's config file
+        # (recipes/config/td3/task/<task>.yaml), which every method composes by default
 
 With ``--relative-threshold f`` the thresholds are TD3's final score (the IQM of its runs' last
 evaluations: "TD3's final return at the budget", issue 28's goal) and ``f`` times it, and each
@@ -26,6 +28,7 @@ import yaml
 from ebnn_rl.io import atomic_write
 from recipes.outputs import pyplot, save_figure
 from recipes.studies import common as R
+from recipes.studies.tuning import set_value
 
 ABLATION = " (state slopes)"
 BASELINES = ("Dyna-TD3", "MAGE-TD3")
@@ -282,9 +285,12 @@ def main(argv=None) -> None:
                         help="thresholds TD3's final score and this fraction of it")  # fmt: skip
     parser.add_argument("--tuning", help="the tuning runs' folder (one folder per method): their table")
     parser.add_argument("--kept", help="one method's tuning folder: print its kept setting as overrides")
+    parser.add_argument("--write", type=Path, help="with --kept: the task's config file to write the kept values into")
     args = parser.parse_args(argv)
     if args.kept:
         tuned, _, best = kept(Path(args.kept))
+        for key, value in zip(tuned, best) if args.write else ():
+            set_value(args.write, key, value)
         print(" ".join(f"{k}={v}" for k, v in zip(tuned, best)))
         return
     if not args.run_dirs or not args.out:

@@ -2,7 +2,7 @@
 # Lifelong EBNN (docs/lifelong.md), in order:
 #   A. the three weakest theories and the best, refined online, LOB*, 10 seeds (frozen: the Fig. 4
 #      runs, plus seeds 5-9 for 13 and 32); then the same with Dyna (5 seeds; its frozen runs are
-#      the model-based study's, whose tuned Dyna settings it reads);
+#      the model-based study's, with the Dyna settings its tuning kept);
 #   B. the four task variants from scratch: inductive, EBNN with the original task's best theory,
 #      frozen and refined, 5 seeds;
 #   then the report: python recipes/studies/lifelong/report.py (recipes/results/lifelong.{md,png}, transfer.png).
@@ -21,10 +21,8 @@ if step refine; then
   train +sweep=lifelong_frozen hydra.sweep.dir="$out/lifelong"
 fi
 if step dyna; then
-  dyna=$(kept "$out/tune_dyna")
-  clock "study A with Dyna ($dyna)"
-  # shellcheck disable=SC2086  # the kept settings are several overrides
-  train +sweep=lifelong_dyna $dyna hydra.sweep.dir="$out/lifelong"
+  clock "study A with Dyna (planner/dyna.yaml: the model-based tuning's kept settings)"
+  train +sweep=lifelong_dyna hydra.sweep.dir="$out/lifelong"
 fi
 if step transfer; then
   clock "study B: transfer"

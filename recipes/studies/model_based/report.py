@@ -87,12 +87,9 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
     for (learner, m, _, _), members in sorted(groups.items(), key=str):
         if m in M.PLANNED and (line := f"- {learner}, {M.label(m)}: {M.planner_settings(members)}") not in lines:
             lines.append(line)
-    for sweep in cfg.tuning_dirs:
-        if Path(sweep).exists():
-            lines += ["", f"## Tuning: {sweep}", *R.tuning_table(R.load_runs([sweep]))]
-        else:  # said, not skipped: a reader must not take a missing step for an untuned method
-            missing = "Not found here: its table is in the earlier report that read its runs (see PROVENANCE.md)."
-            lines += ["", f"## Tuning: {sweep}", "", missing]
+    lines += ["", "## Tuning", "",
+              "Every setting the planners' and the gated learner's tuning tried, and the one kept: "
+              "model_based_tuning.md (written by the study's tuning steps, recipes/studies/tuned.py --table)."]  # fmt: skip
     return lines
 
 
