@@ -1,4 +1,4 @@
-"""A domain theory over real-valued actions: one network ``M(s, a) -> (s', r)`` (issue 28).
+"""A domain theory over real-valued actions: one network ``M(s, a) -> (s', r)``.
 
 The discrete theory (:class:`~ebnn_rl.models.ActionModels`) is one network per action; a
 continuous action cannot index networks, so here the action is an input beside the (encoded)

@@ -1,4 +1,4 @@
-"""EBNN for real-valued actions: TorchRL's TD3 loss with LOB*-weighted Tangent Prop (issue 28).
+"""EBNN for real-valued actions: TorchRL's TD3 loss with LOB*-weighted Tangent Prop.
 
 The critic ``Q(s, a)`` fits TD3's value target and, where the theory explained the step, the
 slopes of that target through the model with respect to the state *and* the action

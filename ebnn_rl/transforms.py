@@ -204,7 +204,7 @@ class ModelJacobianExplainer(_KeyedTransform):
 
 
 class StateActionExplainer(ModelJacobianExplainer):
-    """E1 and E2 for real-valued actions (issue 28): :class:`ModelJacobianExplainer`'s keys, and
+    """E1 and E2 for real-valued actions: :class:`ModelJacobianExplainer`'s keys, and
     the slopes of the prediction with respect to the action, ``Jᵃ_t = ∂M/∂a (s_t, a_t)``
     (``("ebnn", "model_action_jacobian")`` ``[*B, d, m]``) and ``ρᵃ_t = ∂r̂/∂a (s_t, a_t)``
     (``("ebnn", "reward_action_gradient")`` ``[*B, m]``), which the action slope targets of

@@ -266,7 +266,7 @@ class Navigation(base.Task):
         actuation_noise: relative standard deviation of the step length and, in radians, of
             the turn (both drawn through ``self.random``).
         random: seed or ``RandomState`` for start poses and noise.
-        continuous: real-valued actions instead (issue 28): ``a = (a_turn, a_step)`` in
+        continuous: real-valued actions instead: ``a = (a_turn, a_step)`` in
             ``[−1, 1]²`` turns by ``a_turn · max(|turn_angles|)`` and moves
             ``step_size · (a_step + 1) / 2``: the discrete actions' range of turns, any step
             length up to theirs.

@@ -56,7 +56,7 @@ def collect_transitions(n_per_action: int, seed: int = 0, *, stream: str = "trai
     )
 
 
-CONTINUOUS_TASKS = ("navigation", "point_mass")  # the real-valued-action tasks (issue 28)
+CONTINUOUS_TASKS = ("navigation", "point_mass")  # the real-valued-action tasks
 
 
 def collect_continuous_transitions(

@@ -1,4 +1,4 @@
-"""The real-valued-action tasks' domain theories (issue 28): one :class:`StateActionModel` per
+"""The real-valued-action tasks' domain theories: one :class:`StateActionModel` per
 task and training size, where it lives (a hash of task and settings), loading one (trained
 first when missing), and their Fig. 3c (held-out error against training size).
 

@@ -38,3 +38,11 @@ def test_bench_td3_times_the_recipes_own_config():
 
 def test_scripts_found():
     assert {"bench_td3", "bench_update", "bench_learners"} <= set(SCRIPTS), SCRIPTS
+
+
+def test_bench_update_compares_compiled_with_compiled_and_eager_with_eager():
+    bench = importlib.import_module("bench_update")
+    times = {("DQN", False): [2.0e-3], ("DQN", True): [1.0e-3], ("EBNN", False): [4.0e-3], ("EBNN", True): [3.0e-3]}
+    rows = bench.ratio_table(times, "DQN", ["DQN", "EBNN"]).splitlines()
+    assert "eager / DQN eager" in rows[0] and "compiled / DQN compiled" in rows[0]
+    assert rows[2].split()[-2:] == ["2.00", "3.00"]  # 4 / 2 eager, 3 / 1 compiled (not 3 / 2)

@@ -306,7 +306,7 @@ def test_every_task_variant_passes_the_original_tasks_checks(name):
     np.testing.assert_allclose(arena.pose_from_local_view(view)[:, :2], starts[:, :2], atol=1e-9)
 
 
-# ------------------------------------------------------------ real-valued actions (issue 28)
+# ------------------------------------------------------------ real-valued actions
 @pytest.fixture(scope="module")
 def continuous_env():
     return make_env(seed=0, continuous=True)

@@ -413,7 +413,7 @@ def test_input_gradient_equals_reverse_mode_and_trains_alike():
         torch.testing.assert_close(a, b)
 
 
-# ------------------------------------------------- real-valued actions (issue 28): E5 with ∂/∂a
+# ------------------------------------------------- real-valued actions: E5 with ∂/∂a
 # A two-step episode, d = m = 1: s' = 2s + a, r = s + 3a (Jˢ = 2, Jᵃ = 1, ρˢ = 1, ρᵃ = 3),
 # g_1 = 1, g_2 = 2, γ = λ = 0.5; worked by hand from the docstring's equations.
 @pytest.mark.parametrize(

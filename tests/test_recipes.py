@@ -58,6 +58,24 @@ def local_run(tmp_path_factory, theory_dir):
     return run_dir
 
 
+def test_a_run_directory_becomes_pictures_read_back_from_its_recording(local_run, tmp_path):
+    from recipes import pictures
+
+    rows = pictures.read_recording(local_run / "ebnn.rrd")  # rerun's own reader
+    assert pictures.explained_episodes(rows) == [1, 2, 3, 4, 5, 6]
+    (path,) = pictures.one(rows, "/episode/observed", "LineStrips2D:strips", 3)
+    steps = pictures.episode_rows(rows, "/explanation/accuracy", 3)
+    assert len(path) == len(steps) + 1  # the observed positions: the start and each step's end
+    assert len(pictures.one(rows, "/episode/predicted", "Points2D:positions", 3)) == len(steps)
+    assert all(0 <= r["Scalars:scalars"][0] <= 1 for _, r in steps)  # c_t
+    written = pictures.main([str(local_run), "--episode", "3", "--out", str(tmp_path)])
+    assert [p.name for p in written] == ["success.png", "episode_3.png"]
+    assert all(p.read_bytes().startswith(b"\x89PNG") and p.stat().st_size > 10_000 for p in written)
+    assert pictures.main([str(local_run), "--out", str(tmp_path / "last")])[-1].name == "episode_6.png"
+    with pytest.raises(SystemExit):  # an episode the recording does not hold: refused, naming what it holds
+        pictures.main([str(local_run), "--episode", "99", "--out", str(tmp_path)])
+
+
 def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     rows = metrics(local_run)
     assert [int(r["episode"]) for r in rows] == [0, 2, 4, 6]
@@ -334,11 +352,21 @@ def test_torchrl_dqn_recipe_runs_with_ebnn_swapped_in(tmp_path, theory_dir, over
     [
         (["method=td3"], "TD3 on navigation"),  # TorchRL's own TD3, the same loop
         ([], "EBNN-TD3 on navigation"),
-        (["task=point_mass", "env.max_episode_steps=100", "env.frame_skip=4", "method=ebnn_state_slopes",
-          "checkpoint.every=0"], "EBNN-TD3 on point_mass"),  # fmt: skip
+        (
+            [
+                "task=point_mass",
+                "env.max_episode_steps=100",
+                "env.frame_skip=4",
+                "method=ebnn_state_slopes",
+                "checkpoint.every=0",
+            ],
+            "EBNN-TD3 on point_mass",
+        ),
         (["method=dyna", "dyna.rollouts=20"], "Dyna-TD3 on navigation"),
-        (["method=dyna", "dyna.rollouts=20", "task=point_mass", "env.max_episode_steps=100", "checkpoint.every=0"],
-         "Dyna-TD3 on point_mass"),  # fmt: skip
+        (
+            ["method=dyna", "dyna.rollouts=20", "task=point_mass", "env.max_episode_steps=100", "checkpoint.every=0"],
+            "Dyna-TD3 on point_mass",
+        ),
         (["method=mage"], "MAGE-TD3 on navigation"),
     ],
 )

@@ -31,7 +31,9 @@ def test_every_study_with_tuning_tables_is_read():
     assert len(TABLES) >= 4 + 6 + 8
 
 
-@pytest.mark.parametrize("table, condition", TABLES, ids=[f"{t.report.parent.name}/{t.caption[:60]}" for t, _ in TABLES])
+@pytest.mark.parametrize(
+    "table, condition", TABLES, ids=[f"{t.report.parent.name}/{t.caption[:60]}" for t, _ in TABLES]
+)
 def test_the_kept_setting_is_the_default_of_the_condition_it_tuned(table, condition):
     folder, name, overrides = condition
     cfg = composed(folder, name, overrides)
@@ -44,8 +46,14 @@ def test_the_kept_setting_is_the_default_of_the_condition_it_tuned(table, condit
 
 
 def test_the_gated_learner_inherits_the_planners_settings():
-    dyna, look, gated = (composed(tuning.CONFIG, "train", [f"planner={p}"]).planner for p in ("dyna", "lookahead", "gated"))
-    assert (gated.rollouts, gated.horizon, gated.dyna_terminal_reward) == (dyna.rollouts, dyna.horizon, dyna.terminal_reward)
+    dyna, look, gated = (
+        composed(tuning.CONFIG, "train", [f"planner={p}"]).planner for p in ("dyna", "lookahead", "gated")
+    )
+    assert (gated.rollouts, gated.horizon, gated.dyna_terminal_reward) == (
+        dyna.rollouts,
+        dyna.horizon,
+        dyna.terminal_reward,
+    )
     assert (gated.depth, gated.terminal_reward) == (look.depth, look.terminal_reward)
 
 

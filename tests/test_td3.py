@@ -1,4 +1,4 @@
-"""EBNN-TD3 (issue 28): TorchRL's TD3 loss plus slope terms: analytic targets on a linear world,
+"""EBNN-TD3: TorchRL's TD3 loss plus slope terms: analytic targets on a linear world,
 gradients into the critics only, TD3 itself at zero coefficients, TorchRL's TD3 loop on the
 continuous navigation task."""
 

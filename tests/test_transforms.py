@@ -249,7 +249,7 @@ def test_explainer_state_dict_round_trip(theory, episodes):
         explainer(theory).set_keys(no_such_key=("ebnn", "x"))
 
 
-# --------------------------------------------------------- real-valued actions (issue 28)
+# --------------------------------------------------------- real-valued actions
 def test_state_action_explainer_on_a_padded_continuous_rollout():
     from ebnn_rl.state_action_model import StateActionModel
     from ebnn_rl.transforms import StateActionExplainer

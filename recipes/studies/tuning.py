@@ -116,6 +116,7 @@ class Table:
     caption: str  # the line naming the learner or method above it
     keys: list[str]
     kept: dict
+    scores: dict  # every setting's score, by its values in ``keys``' order
 
 
 def parse_tables(path: Path) -> list[Table]:
@@ -133,15 +134,17 @@ def parse_tables(path: Path) -> list[Table]:
             header = [c.strip() for c in line.strip().strip("|").split("|")]
             keys = header[: header.index("runs")]
             i += 2  # the |---| row
-            kept = None
+            kept, scores = None, {}
             while i < len(lines) and lines[i].startswith("|"):
                 cells = [c.strip() for c in lines[i].strip().strip("|").split("|")]
+                values = tuple(yaml.safe_load(v) for v in cells[: len(keys)])
+                scores[values] = float(cells[-2])
                 if cells[-1] == "yes":
-                    kept = {k: yaml.safe_load(v) for k, v in zip(keys, cells)}
+                    kept = dict(zip(keys, values))
                 i += 1
             if kept is None:
                 raise ValueError(f"{path}: the table under {caption!r} marks no row kept")
-            tables.append(Table(path, section, caption, keys, kept))
+            tables.append(Table(path, section, caption, keys, kept, scores))
             continue
         i += 1
     return tables

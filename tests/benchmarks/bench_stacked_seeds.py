@@ -1,4 +1,4 @@
-"""Issue 25 target 4's lever, weighed: a condition's seeds trained together in one process. The
+"""Stacking seeds, weighed: a condition's seeds trained together in one process. The
 neural EBNN update (TD(0) targets, E4-E6 with Tangent Prop, Adam; the network of the Fig. 4 runs)
 for one seed through the library's modules (``EBNNLoss``), against the same arithmetic for
 ``--seeds`` seeds at once: one ``torch.func`` function ``vmap``-ed over their stacked parameters

@@ -110,12 +110,23 @@ def main() -> None:
     for _ in range(3):  # interleaved rounds: the machine's load falls on every case alike
         for case, update in updates.items():
             times.setdefault(case, []).append(timed(update, args.repeats // 3))
-    dqn = min(times[("DQN, RandomSampler, TD(0)", False)])
     print(f"batch {args.batch}, {args.threads} threads, {len(data)} stored transitions; best of 3 interleaved rounds")
-    print(f"{'update':46s} {'eager ms':>9s} {'compiled ms':>12s} {'eager/DQN':>10s} {'compiled/DQN':>13s}")
-    for name in cases:
-        eager, comp = min(times[(name, False)]) * 1e3, min(times[(name, True)]) * 1e3
-        print(f"{name:46s} {eager:9.2f} {comp:12.2f} {eager / dqn / 1e3:10.2f} {comp / dqn / 1e3:13.2f}")
+    print(ratio_table(times, "DQN, RandomSampler, TD(0)", list(cases)))
+
+
+def ratio_table(times: dict, baseline: str, names: list[str]) -> str:
+    """Each update's best time eager and compiled, and its ratio to the baseline's update in the
+    same mode: eager against eager, compiled against compiled (never across modes)."""
+    base = {mode: min(times[(baseline, mode)]) for mode in (False, True)}
+    head = f"{'update':46s} {'eager ms':>9s} {'compiled ms':>12s} {'eager / DQN eager':>18s}"
+    head += f" {'compiled / DQN compiled':>24s}"
+    lines = [head]
+    for name in names:
+        eager, comp = min(times[(name, False)]), min(times[(name, True)])
+        lines.append(
+            f"{name:46s} {eager * 1e3:9.2f} {comp * 1e3:12.2f} {eager / base[False]:18.2f} {comp / base[True]:24.2f}"
+        )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

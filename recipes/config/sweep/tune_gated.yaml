@@ -1,5 +1,5 @@
 # @package _global_
-# The gated learner's tuning (issue 27): its trust's two errors, e_gate (trust_error, trusted no
+# The gated learner's tuning: its trust's two errors, e_gate (trust_error, trusted no
 # more) x e_full (full_trust_error, trusted fully), 6 settings as EBNN's e_max, Dyna and the
 # lookahead got, on EBNN's learner (LOB*, its tuned e_max) with the lookahead's and Dyna's tuned
 # settings (planner/gated.yaml), scored like them: the mean over theories 13, 202 and 8192,
@@ -7,7 +7,7 @@
 # real steps (20-episode probes: theory 5 0.39, 13 0.34, 202 0.19, 8192 0.10; medians 0.28 / 0.18
 # / 0.09 / 0.04), down to gates stricter than the untuned pilot's (e_gate 0.2, e_full 0.05), which
 # trusted the 5-example theory in places and fell below EBNN there. Kept 0.2 / 0.05
-# (recipes/results/gated_ends).
+# (every setting tried: recipes/results/model_based_tuning.md).
 #   python recipes/train.py -m +sweep=tune_gated
 defaults:
   - override /hydra/launcher: joblib

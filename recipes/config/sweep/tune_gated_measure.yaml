@@ -1,5 +1,5 @@
 # @package _global_
-# The gated learner's fourth tuning step (issue 27): its measure of a state's error
+# The gated learner's fourth tuning step: its measure of a state's error
 # (planner.trust_measure: "error", the neighbours' mean E2 error; "bias", the E2 error of their
 # mean signed residual), with the first three steps' kept settings (planner/gated.yaml's
 # defaults), scored alike: the mean over theories 13, 202 and 8192, validation starts, tuning

@@ -1,5 +1,5 @@
 # @package _global_
-# The gated learner's third tuning step (issue 27): its prior trust c₀ (planner.prior_trust, the
+# The gated learner's third tuning step: its prior trust c₀ (planner.prior_trust, the
 # trust before anything has been measured), 3 settings, with the trust and the terminal factor as
 # the first two steps kept them (planner/gated.yaml's defaults), scored alike: the mean over
 # theories 13, 202 and 8192, validation starts, tuning seeds 100-102, 60 episodes. c₀ = 0 is the

@@ -1,5 +1,5 @@
 # @package _global_
-# The gated learner's second tuning step (issue 27): its terminal factor (planner.terminal_trust_error
+# The gated learner's second tuning step: its terminal factor (planner.terminal_trust_error
 # 1, the error of a reward head that predicts nothing where the reward is ±1) x e_T,full, 3 settings,
 # with the trust's two errors as sweep/tune_gated.yaml kept them (e_gate 0.2, e_full 0.05), scored
 # alike: the mean over theories 13, 202 and 8192, validation starts, tuning seeds 100-102, 60

@@ -1,8 +1,8 @@
-"""The point_mass diagnosis of docs/continuous.md (issue 28): on the held-out transitions, each
+"""The point_mass diagnosis of docs/continuous.md: on the held-out transitions, each
 theory's reward gradient ``‖∂r̂/∂s‖`` and LOB*'s one-step accuracy by reward band; on the
 study's runs, the critic's logged loss and slope error early and late (median over runs).
 
-    python recipes/studies/continuous/diagnose.py [--runs recipes/results/point_mass_study/continuous_point_mass/runs]
+    python recipes/studies/continuous/diagnose.py [--runs recipes/results/continuous_point_mass/runs]
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def logs(runs: Path) -> None:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", default="recipes/results/point_mass_study/continuous_point_mass/runs")
+    parser.add_argument("--runs", default="recipes/results/continuous_point_mass/runs")
     args = parser.parse_args(argv)
     theories()
     logs(Path(args.runs))

@@ -1,4 +1,4 @@
-"""The real-valued-action runs' report (issue 28): ``recipes/td3_ebnn.py`` run directories (their
+"""The real-valued-action runs' report: ``recipes/td3_ebnn.py`` run directories (their
 ``.hydra/config.yaml`` and TorchRL's CSV log ``scalars/eval/score.csv``) grouped by method and
 theory, the curve's area and the frames to a score threshold per run, IQM over seeds with
 rliable's stratified-bootstrap 95% intervals, each method's area minus TD3's, and its wall time
@@ -11,7 +11,7 @@ per environment step where the runs' logs lie beside their folders.
         # (recipes/config/td3/task/<task>.yaml), which every method composes by default
 
 With ``--relative-threshold f`` the thresholds are TD3's final score (the IQM of its runs' last
-evaluations: "TD3's final return at the budget", issue 28's goal) and ``f`` times it, and each
+evaluations: "TD3's final return at the budget") and ``f`` times it, and each
 method's frames to them are compared with TD3's as a ratio.
 """
 

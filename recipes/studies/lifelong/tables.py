@@ -62,7 +62,7 @@ class Condition:
 def conditions(groups: dict[tuple, list], window: int, reps: int) -> dict[tuple, Condition]:
     out = {}
     for cond, members in groups.items():
-        s = R.scores(members, window, interpolate=False)  # first evaluation at x, as its committed study (#25 item 6)
+        s = R.scores(members, window, interpolate=False)  # first evaluation at x, as its committed study was scored
         out[cond] = Condition(members, s, R.estimate(R.iqm, s.area, reps=reps), R.estimate(R.iqm, s.to80, reps=reps))
     return out
 

@@ -63,7 +63,7 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
         "the budget), IQM over seeds with rliable's stratified-bootstrap 95% intervals "
         f"({cfg.reps} repetitions). Dyna and lookahead drive the inductive learner (`weighting=none`, the same",
         "local quadratic Q and shared settings as EBNN); EBNN + Dyna and EBNN + lookahead drive EBNN's (LOB*);",
-        "the gated learner (`planner=gated`, issue 27) is EBNN with the lookahead and Dyna gated by the theory's",
+        "the gated learner (`planner=gated`) is EBNN with the lookahead and Dyna gated by the theory's",
         "measured trust per state. EBNN (LOB*) and its uniform and inductive baselines at the ends are the Fig. 4",
         "runs.",
         "",
@@ -87,9 +87,13 @@ def _report(cfg, groups, table, errors, planning, provenance) -> list[str]:
     for (learner, m, _, _), members in sorted(groups.items(), key=str):
         if m in M.PLANNED and (line := f"- {learner}, {M.label(m)}: {M.planner_settings(members)}") not in lines:
             lines.append(line)
-    lines += ["", "## Tuning", "",
-              "Every setting the planners' and the gated learner's tuning tried, and the one kept: "
-              "model_based_tuning.md (written by the study's tuning steps, recipes/studies/tuned.py --table)."]  # fmt: skip
+    lines += [
+        "",
+        "## Tuning",
+        "",
+        "Every setting the planners' and the gated learner's tuning tried, and the one kept: "
+        "model_based_tuning.md (written by the study's tuning steps, recipes/studies/tuned.py --table).",
+    ]
     return lines
 
 

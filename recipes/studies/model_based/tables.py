@@ -85,7 +85,7 @@ class Row:
 def rows(groups: dict[tuple, list[R.Run]], window: int, reps: int) -> list[Row]:
     out = []
     for cond, members in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][3], order(kv[0][1]), kv[0][2] or 0)):
-        s = R.scores(members, window, interpolate=False)  # first evaluation at x, as its committed study (#25 item 6)
+        s = R.scores(members, window, interpolate=False)  # first evaluation at x, as its committed study was scored
         area, to80 = (R.estimate(R.iqm, x, reps=reps) for x in (s.area, s.to80))
         out.append(Row(*cond, len(members), area, to80, s.censored80, s))
     return out
