@@ -6,6 +6,10 @@ then explained and weighted whole), ``EBNNLoss`` for ``DQNLoss``, and the sum of
 terms. ``ebnn.enabled=false`` runs TorchRL's DQN itself, for comparison.
 
     python recipes/dqn_ebnn.py [ebnn.enabled=false] [buffer.sampler=slice] [compile.compile=true]
+
+Like TorchRL's DQN recipe it keeps no checkpoint: a killed run starts again from its first frame
+(``recipes/train.py`` and ``recipes/td3_ebnn.py`` resume a killed run exactly). Its whole config
+is checked before anything is built (``recipes.run.checks.check_dqn_config``).
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from ebnn_rl import AccuracyWeighting, AngleEncoding, EBNNLoss, ModelJacobianExp
 from envs import make_env as make_navigation_env
 from envs import navigation, test_starts
 from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
+from recipes.run.checks import check_dqn_config
 from recipes.theories import load_theory
 
 # ====================================================================
@@ -109,6 +114,7 @@ def make_replay_buffer(cfg: DictConfig):
 
 @hydra.main(config_path="config", config_name="dqn_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
+    check_dqn_config(cfg)  # the whole config, before anything is built or written
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device) if cfg.device else torch.device("cpu")
     task = OmegaConf.to_container(cfg.task)

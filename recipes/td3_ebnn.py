@@ -16,7 +16,6 @@ never stopped.
 
 from __future__ import annotations
 
-import csv
 import time
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from ebnn_rl.td3 import MAGELoss
 from envs import make_env as make_navigation_env
 from envs import test_starts, validation_starts
 from recipes import continuous_theories
+from recipes.run.checks import check_td3_config
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -268,16 +268,20 @@ def _flat(settings: dict, prefix: str = "") -> dict:
 
 
 def truncate_logs(log_dir: Path, frames: int) -> None:
-    """Drop the CSV logger's rows logged after ``frames`` (a killed run's, past its checkpoint)."""
+    """Drop the CSV logger's rows logged after ``frames`` (a killed run's, past its checkpoint);
+    the rows kept are written back byte for byte, line endings included, so the resumed logger's
+    rows continue the file as it was written."""
     for path in log_dir.rglob("*.csv"):
         with open(path, newline="") as f:
-            rows = [row for row in csv.reader(f) if row and int(row[0]) <= frames]
+            lines = f.read().splitlines(keepends=True)
+        kept = [line for line in lines if line.strip() and int(line.split(",", 1)[0]) <= frames]
         with atomic_write(path, newline="") as f:
-            csv.writer(f).writerows(rows)
+            f.write("".join(kept))
 
 
 @hydra.main(config_path="config/td3", config_name="td3_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
+    check_td3_config(cfg)  # the whole config, before anything is built or written
     torch.manual_seed(cfg.seed)
     if cfg.env.name == "navigation":
         eval_starts(cfg)  # a bad logger.eval_starts fails here, not at the first evaluation

@@ -46,3 +46,23 @@ def test_bench_update_compares_compiled_with_compiled_and_eager_with_eager():
     rows = bench.ratio_table(times, "DQN", ["DQN", "EBNN"]).splitlines()
     assert "eager / DQN eager" in rows[0] and "compiled / DQN compiled" in rows[0]
     assert rows[2].split()[-2:] == ["2.00", "3.00"]  # 4 / 2 eager, 3 / 1 compiled (not 3 / 2)
+
+
+def test_every_benchmark_figure_in_the_docs_is_a_recorded_output():
+    record = importlib.import_module("record")
+    doc = record.DOC.read_text()
+    assert set(record.quoted(doc)) == set(SCRIPTS), "docs/benchmarks.md quotes every benchmark, once"
+    assert record.filled(doc) == doc, (
+        "docs/benchmarks.md has drifted from tests/benchmarks/results/: python tests/benchmarks/record.py --fill"
+    )
+
+
+def test_a_recorded_block_is_replaced_whole(tmp_path, monkeypatch):
+    record = importlib.import_module("record")
+    monkeypatch.setattr(record, "RESULTS", tmp_path)
+    (tmp_path / "bench_x.txt").write_text("$ python tests/benchmarks/bench_x.py\nratio 2.0x\n")
+    doc = "intro\n<!-- bench: bench_x -->\nold figures, typed\n<!-- /bench -->\nafter\n"
+    assert record.filled(doc) == "intro\n<!-- bench: bench_x -->\n```\n$ python tests/benchmarks/bench_x.py\n" \
+        "ratio 2.0x\n```\n<!-- /bench -->\nafter\n"
+    with pytest.raises(FileNotFoundError, match="bench_y"):
+        record.filled("<!-- bench: bench_y -->\n<!-- /bench -->")

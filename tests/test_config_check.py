@@ -72,7 +72,7 @@ def test_the_default_config_passes(tmp_path):
         ),
         ("planner=gated planner.dyna_terminal_reward=0", "planner.dyna_terminal_reward must be a finite number > 0"),
         ("planner=gated replay.capacity=3000", "episodes x (task.step_limit + 64 imagined)"),
-        ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 20 imagined) = 60 x 70 = 4200"),
+        ("planner=dyna replay.capacity=3000", "episodes x (task.step_limit + 64 imagined) = 60 x 114 = 6840"),
         ("+task.step_limit=0", "task: step_limit must be a positive integer"),
         ("+task.colour=red", "task: unknown navigation task arguments: ['colour']"),
         ("learner=mlp learner.lr=0", "learner.lr must be a finite number > 0"),

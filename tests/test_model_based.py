@@ -202,19 +202,24 @@ def test_no_planning_depths_load_no_theory():
     assert _planning_table({0.0: planning}, {}) == [""]  # and the report has no empty section for it
 
 
-def test_the_report_says_which_tuning_folders_it_could_not_read(study, tmp_path):
+def test_the_tuning_tables_are_written_whole_or_refused(study, tmp_path):
     from omegaconf import OmegaConf
 
     from recipes.studies.model_based.report import _report
+    from recipes.studies.tuned import write_tables
+    from recipes.studies.tuning import parse_tables
 
     runs = R.load_runs(list(study))
     groups = R.group(runs, key=M.condition, sort=True)
     table = M.rows(groups, window=1, reps=200)
-    tuned = study[1] / "dyna"  # one setting, its seeds and theories alike (a tuning step's runs)
-    cfg = OmegaConf.create({"reps": 200, "sweep_dirs": [str(study[1])], "noisy_dirs": [],
-                            "tuning_dirs": [str(tuned), str(tmp_path / "gone")]})  # fmt: skip
+    cfg = OmegaConf.create({"reps": 200, "sweep_dirs": [str(study[1])], "noisy_dirs": []})
     errors = {0.0: {5: 0.2, 8192: 0.01}, 0.2: {8192: 0.05}}
     lines = _report(cfg, groups, table, errors, {0.0: {}}, (0, 0))
-    gone = lines.index(f"## Tuning: {tmp_path / 'gone'}")
-    assert lines[gone + 2].startswith("Not found here")  # a step whose runs are missing is named, not dropped
-    assert f"## Tuning: {tuned}" in lines
+    assert any("model_based_tuning.md" in line for line in lines)  # the report points to the tables
+    tuned = study[1] / "dyna"  # one setting, its seeds and theories alike (a tuning step's runs)
+    write_tables([str(tuned)], tmp_path / "tuning.md")
+    (only,) = parse_tables(tmp_path / "tuning.md")
+    assert only.section == "Tuning: dyna" and "/" not in only.section  # the sweep's name, no machine path
+    with pytest.raises(FileNotFoundError, match="no run"):  # a step whose runs are missing: refused, not skipped
+        write_tables([str(tuned), str(tmp_path / "gone")], tmp_path / "again.md")
+    assert not (tmp_path / "again.md").exists()

@@ -212,3 +212,139 @@ def _writable(folder: Path) -> bool:
     while not folder.exists():
         folder = folder.parent
     return folder.is_dir() and os.access(folder, os.W_OK)
+
+
+# ---------------------------------------------------------------------------- the TorchRL-shaped recipes
+
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow", None)
+TD3_TASKS = ("navigation", "point_mass")
+ACTIVATION_NAMES = ("tanh", "relu")  # recipes/td3_ebnn.py's ACTIVATIONS
+
+
+def _positive_list(c: _Checker, key: str) -> None:
+    value = c.get(key)
+    value = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+    if not (isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool) and v > 0
+                                                      for v in value)):  # fmt: skip
+        c.fail(key, "a non-empty list of positive integers", value)
+
+
+def _raise(c: _Checker, what: str) -> None:
+    if c.problems:
+        raise ValueError(f"bad {what} config:\n  " + "\n  ".join(c.problems))
+
+
+def check_td3_config(cfg: DictConfig) -> None:
+    """``recipes/td3_ebnn.py``'s whole config, checked before anything is built or written: every
+    numeric setting's range, every name against its choices, the combinations that cannot work.
+    Every problem at once, each naming its key, what is allowed and what was given."""
+    c = _Checker(cfg)
+    c.integer("seed", 0)
+    c.boolean("progress")
+    c.choice("env.name", TD3_TASKS)
+    c.integer("env.frame_skip", 1)
+    if c.get("env.max_episode_steps") is not None:
+        c.integer("env.max_episode_steps", 1)
+    total = c.integer("collector.total_frames", 1)
+    c.integer("collector.init_random_frames", 0)
+    c.integer("collector.frames_per_batch", 1)
+    c.integer("replay_buffer.size", 1)
+    c.number("optim.utd_ratio", 0, open_low=True)
+    c.number("optim.gamma", 0, 1)
+    c.number("optim.lr", 0, open_low=True)
+    c.number("optim.weight_decay", 0)
+    c.integer("optim.batch_size", 1)
+    c.number("optim.target_update_polyak", 0, 1)
+    c.integer("optim.policy_update_delay", 1)
+    c.number("optim.policy_noise", 0)
+    c.number("optim.noise_clip", 0)
+    _positive_list(c, "network.hidden_sizes")
+    c.choice("network.activation", ACTIVATION_NAMES)
+    c.number("exploration.sigma", 0)
+    c.choice("logger.backend", LOGGERS)
+    c.integer("logger.eval_iter", 1)
+    c.integer("logger.eval_episodes", 1)
+    c.choice("logger.eval_starts", SPLITS)
+    c.integer("checkpoint.every", 0)
+    c.boolean("checkpoint.resume")
+    for method in ("ebnn", "dyna", "mage"):
+        c.boolean(f"{method}.enabled")
+    c.integer("ebnn.theory_size", 1)
+    _positive_list(c, "ebnn.theory_hidden")
+    c.integer("ebnn.theory_steps", 1)
+    c.number("ebnn.theory_prior", 0)
+    c.choice("ebnn.weighting", WEIGHTINGS)
+    c.number("ebnn.max_prediction_error", 0, open_low=True)
+    c.number("ebnn.slope_coef", 0)
+    if c.get("ebnn.action_slope_coef") is not None:
+        c.number("ebnn.action_slope_coef", 0)
+    c.integer("dyna.rollouts", 1)
+    c.integer("dyna.horizon", 1)
+    if c.get("dyna.terminal_reward") is not None:
+        c.number("dyna.terminal_reward", 0, open_low=True)
+    c.number("dyna.real_fraction", 0, 1, open_low=True)
+    c.number("mage.gradient_coef", 0)
+    c.number("mage.td_coef", 0)
+    enabled = [m for m in ("ebnn", "dyna", "mage") if c.get(f"{m}.enabled") is True]
+    if len(enabled) > 1:
+        c.problems.append(
+            f"ebnn.enabled, dyna.enabled and mage.enabled are three methods: enable at most one, got {enabled} "
+            "(method=td3|ebnn|dyna|mage picks one)"
+        )
+    if c.get("env.name") == "navigation" and c.get("env.frame_skip") not in (1, None):
+        c.fail("env.frame_skip", "1 on navigation (it repeats point_mass's actions)", c.get("env.frame_skip"))
+    evaluations = c.get("logger.eval_iter")
+    if isinstance(total, int) and isinstance(evaluations, int) and evaluations > total:
+        c.problems.append(f"logger.eval_iter ({evaluations}) must be at most collector.total_frames ({total}): "
+                          "the run would never be evaluated")  # fmt: skip
+    _raise(c, "td3_ebnn")
+
+
+def check_dqn_config(cfg: DictConfig) -> None:
+    """``recipes/dqn_ebnn.py``'s whole config, checked as :func:`check_td3_config` checks TD3's."""
+    c = _Checker(cfg)
+    c.integer("seed", 0)
+    if c.get("device") is not None and not isinstance(c.get("device"), str):
+        c.fail("device", "null or a torch device name", c.get("device"))
+    total = c.integer("collector.total_frames", 1)
+    c.integer("collector.frames_per_batch", 1)
+    c.number("collector.eps_start", 0, 1)
+    c.number("collector.eps_end", 0, 1)
+    c.integer("collector.annealing_frames", 1)
+    c.integer("collector.init_random_frames", 0)
+    c.integer("collector.num_envs", 1)
+    c.integer("buffer.buffer_size", 1)
+    c.integer("buffer.batch_size", 1)
+    c.choice("buffer.sampler", ("random", "slice"))
+    c.integer("buffer.slice_len", 1)
+    c.boolean("buffer.prioritized")
+    c.choice("logger.backend", LOGGERS)
+    c.integer("logger.test_interval", 1)
+    c.integer("logger.num_test_episodes", 1, 100)
+    c.number("optim.lr", 0, open_low=True)
+    c.number("loss.gamma", 0, 1)
+    c.number("loss.lmbda", 0, 1)
+    c.integer("loss.hard_update_freq", 1)
+    c.integer("loss.num_updates", 1)
+    c.boolean("ebnn.enabled")
+    c.integer("ebnn.theory_size", 1)
+    c.choice("ebnn.weighting", WEIGHTINGS)
+    c.number("ebnn.slope_coef", 0)
+    c.boolean("compile.compile")
+    c.number("explain.max_prediction_error", 0, open_low=True)
+    c.number("explain.reward_scale", 0, open_low=True)
+    c.positive_vector("explain.state_scale", OBS_DIM)
+    _check_theory(c)
+    batch, slice_len = c.get("buffer.batch_size"), c.get("buffer.slice_len")
+    if c.get("buffer.sampler") == "slice" and isinstance(batch, int) and isinstance(slice_len, int) and slice_len > 0:
+        if batch % slice_len:
+            c.problems.append(f"buffer.batch_size ({batch}) must be a multiple of buffer.slice_len ({slice_len}) "
+                              "with buffer.sampler=slice")  # fmt: skip
+    interval = c.get("logger.test_interval")
+    if isinstance(total, int) and isinstance(interval, int) and interval > total:
+        c.problems.append(f"logger.test_interval ({interval}) must be at most collector.total_frames ({total})")
+    try:
+        navigation.reach(**OmegaConf.to_container(cfg.task))
+    except (TypeError, ValueError) as error:
+        c.problems.append(f"task: {error}")
+    _raise(c, "dqn_ebnn")
