@@ -187,8 +187,8 @@ def log_explanation(
     recording.log("episode/observed", rr.LineStrips2D([observed_xy], colors=[[40, 80, 200]], radii=0.008))
     recording.log("episode/observed/points", rr.Points2D(observed_xy, radii=0.015, colors=[[40, 80, 200]]))
     pairs = np.stack([observed_xy[1:], predicted_xy], axis=1)
-    recording.log("episode/predicted", rr.Points2D(predicted_xy, radii=0.012, colors=[[230, 140, 30]]))
-    recording.log("episode/predicted/error", rr.LineStrips2D(list(pairs), colors=[[230, 140, 30]], radii=0.004))
+    recording.log("episode/predicted", rr.Points2D(predicted_xy, radii=0.02, colors=[[240, 120, 0]]))
+    recording.log("episode/predicted/error", rr.LineStrips2D(list(pairs), colors=[[240, 120, 0]], radii=0.006))
     if q_slope is not None:
         jac = position_jacobian(obs)  # [T, d, 2]
         slope_xy = np.einsum("td,tdk->tk", q_slope.detach().cpu().numpy(), jac)
@@ -202,6 +202,7 @@ def log_explanation(
         "value_target": episode.get(keys.VALUE_TARGET, None),
         "q_value": q_value,
     }
+    _series_styles(recording)
     steps = rr.TimeColumn("step", sequence=np.arange(T))
     episode_column = rr.TimeColumn("episode", sequence=np.full(T, int(index)))
     env_steps = rr.TimeColumn("env_step", sequence=int(first_step) + np.arange(T))
@@ -214,3 +215,20 @@ def log_explanation(
             indexes=[episode_column, steps, env_steps],
             columns=rr.Scalars.columns(scalars=column),
         )
+
+
+# one colour per explanation series (the viewer's defaults gave two of them the same one)
+SERIES_COLORS = {"accuracy": [31, 119, 180], "slope_weight": [255, 127, 14], "value_target": [44, 160, 44],
+                 "q_value": [214, 39, 40]}  # fmt: skip
+
+
+_STYLED: set[str] = set()  # the recordings whose series styles are logged
+
+
+def _series_styles(recording: rr.RecordingStream) -> None:
+    """Each ``explanation/*`` series' colour and name, static, once per recording."""
+    if recording.get_recording_id() in _STYLED:
+        return
+    _STYLED.add(recording.get_recording_id())
+    for name, color in SERIES_COLORS.items():
+        recording.log(f"explanation/{name}", rr.SeriesLines(colors=[color], names=[name]), static=True)

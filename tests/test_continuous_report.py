@@ -39,6 +39,12 @@ def test_areas_frames_to_the_threshold_and_the_difference_to_td3(tmp_path):
     assert "| TD3 | 3 | 0.533 [0.533, 0.533] | 7500 [7500, 7500] | 0.80 [0.80, 0.80] | 0 |" in text
     assert "- EBNN-TD3, theory 64: 0.300 [0.300, 0.300]" in text
     assert (tmp_path / "out" / "continuous_curves.csv").read_text().count("\n") == 1 + 6 * 4
+    again = C.load_curves(tmp_path / "out" / "continuous_curves.csv")  # the committed file gives the runs back
+    assert {name: [R.run_area(r) for r in runs] for name, runs in again.items()} == {
+        name: [R.run_area(r) for r in sorted(runs, key=lambda r: r.seed)] for name, runs in by.items()
+    }
+    C.main(["--plot-curves", str(tmp_path / "out" / "continuous_curves.csv"), "--out", str(tmp_path / "fig")])
+    assert (tmp_path / "fig" / "continuous.png").stat().st_size > 10_000
 
 
 def test_the_ablation_and_the_baselines_are_their_own_methods(tmp_path):

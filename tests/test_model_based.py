@@ -193,6 +193,16 @@ def test_the_per_run_curves_csv_holds_each_runs_success_curve_once(study, tmp_pa
             np.testing.assert_array_equal(success, run.success)
 
 
+def test_the_committed_kind_of_curves_file_gives_back_the_runs_conditions_and_areas(study, tmp_path):
+    groups = R.group(R.load_runs(list(study)), key=M.condition, sort=True)
+    M.write_curves(groups, tmp_path / "curves.csv")
+    again = R.group(M.load_curves(tmp_path / "curves.csv"), key=M.condition, sort=True)
+    assert set(again) == set(groups)  # method, learner, theory and noise rebuilt from the columns
+    for cond, runs in groups.items():
+        assert sorted(R.run_area(r) for r in again[cond]) == sorted(R.run_area(r) for r in runs)
+    M.plot(M.rows(again, 1, 50), {0.0: {5: 0.2, 8192: 0.01}, 0.2: {8192: 0.05}}, tmp_path / "again.png")
+
+
 def test_no_planning_depths_load_no_theory():
     # main: the report trained every missing theory for a table with no column (planning_depths=[])
     planning = M.pure_planning(None, [5, 8192], {}, None, [], gamma=0.8, terminal_reward=0.5)

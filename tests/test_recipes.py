@@ -90,7 +90,7 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
         if chunk.entity_path.startswith("/explanation/"):
             values += [v for row in chunk.to_record_batch().column("Scalars:scalars").to_pylist() for v in row]
     for name in ("accuracy", "slope_weight", "value_target", "q_value"):
-        assert counts[f"/explanation/{name}"] == steps  # one per step of every episode
+        assert counts[f"/explanation/{name}"] == steps + 1  # one per step of every episode, and its style
     for path in ("/episode/observed", "/episode/predicted", "/episode/slope"):
         assert counts[path] == 6
     assert counts["/metrics/success_rate"] == 4

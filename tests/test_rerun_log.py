@@ -90,7 +90,7 @@ def test_log_explanation_contents(tmp_path):
     assert verify(logger.path).returncode == 0
     counts = rows_per_entity(logger.path)
     for name in ("accuracy", "slope_weight", "value_target", "q_value"):
-        assert counts[f"/explanation/{name}"] == 2 * T
+        assert counts[f"/explanation/{name}"] == 2 * T + 1  # a value per step, and its style once (static)
     for path in ("/episode/observed", "/episode/predicted", "/episode/slope"):
         assert counts[path] == 2
     assert counts["/arena/walls"] == counts["/arena/obstacle"] == counts["/arena/goal"] == 1
@@ -133,3 +133,19 @@ def test_the_torchrl_logger_contract(tmp_path):
     assert histogram["BarChart:abscissa"][0][0]["buffer"] == pytest.approx([0.0, 1.8, 3.6, 5.4, 7.2])  # left edges
     assert histogram["BarChart:widths"][0] == pytest.approx([1.8] * 5)
     assert columns(path, "/metrics/a")["update"] == [3] and columns(path, "/metrics/b")["update"] == [3]
+
+
+def test_every_explanation_series_has_its_own_colour(tmp_path):
+    from ebnn_rl.rerun_log import SERIES_COLORS
+
+    logger = RerunLogger("run", str(tmp_path))
+    episode = dict(to_world=ARENA.pose_from_local_view, position_jacobian=ARENA.position_jacobian)
+    for index in (1, 2):
+        log_explanation(logger.recording, explained_episode(), index=index, first_step=0, **episode)
+    logger.shutdown()
+    colours = {}
+    for name in SERIES_COLORS:
+        rows = columns(logger.path, f"/explanation/{name}")
+        (styled,) = [c for c in rows["SeriesLines:colors"] if c is not None]  # once, however many episodes
+        colours[name] = tuple(styled)
+    assert len(set(colours.values())) == len(SERIES_COLORS)

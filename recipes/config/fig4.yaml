@@ -2,6 +2,7 @@
 #   python recipes/studies/fig4/report.py [sweep_dirs=[multirun/fig4]] [results_dir=outputs/results]
 #   python recipes/studies/fig4/report.py results_dir=recipes/results overwrite=true   # replace the committed results
 #   python recipes/studies/fig4/report.py curves_csv=recipes/results/fig4_curves.csv   # headline.md alone, from per-run curves
+#   python recipes/studies/fig4/report.py curves_csv=recipes/results/fig4_curves.csv figures=true overwrite=true   # and the figures
 sweep_dirs: [multirun/fig4]
 tuning_dirs:                # validation-start tuning sweeps, tabulated in summary.md
   - multirun/tune_inductive
@@ -10,6 +11,7 @@ tuning_dirs:                # validation-start tuning sweeps, tabulated in summa
   - multirun/tune_mlp_ebnn
 results_dir: recipes/results
 curves_csv: null            # per-run curves CSV(s), one path or a list: write headline.md from them alone
+figures: false              # with curves_csv: the Fig. 4 figures too
 overwrite: false            # never replace the results in results_dir unless asked to
 fig3c: recipes/results/fig3c.csv
 window: 3                   # centred window (evaluation points) for 'episodes to x%', as the paper did

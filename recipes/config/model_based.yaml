@@ -1,5 +1,6 @@
 # The model-based study's report (recipes/studies/model_based/study.sh runs the whole study):
 #   python recipes/studies/model_based/report.py [results_dir=outputs/results] [overwrite=true]
+#   python recipes/studies/model_based/report.py curves_csv=recipes/results/model_based_curves.csv overwrite=true   # the figure alone
 defaults:
   - task: navigation
   - theory: default
@@ -8,6 +9,7 @@ fig4_dirs: [multirun/fig4]                   # EBNN (LOB*), the ends' uniform ru
 sweep_dirs: [multirun/model_based]           # Dyna, lookahead, uniform middle, neural planners (today's code)
 noisy_dirs: [multirun/model_based_noisy]     # everything under actuation noise
 results_dir: recipes/results
+curves_csv: null                             # model_based_curves.csv: redraw model_based.png from it alone
 overwrite: false
 fig3c: recipes/results/fig3c.csv             # held-out errors of the theories (x axis)
 noisy_fig3c: recipes/results/noisy/fig3c.csv

@@ -537,24 +537,33 @@ def _decide(holds: bool, fails: bool) -> str:
     return "holds" if holds else "does not hold" if fails else "undecided"
 
 
-def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: Path, title: str) -> None:
-    """One curve per theory (colour: log training size), the inductive curve bold grey, bands:
-    95% bootstrap intervals of the IQM."""
+def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: Path, title: str,
+                areas: dict | None = None, errors: dict[int, float] | None = None) -> None:  # fmt: skip
+    """Left: one curve per theory (colour: log training size; bands, the 95% bootstrap intervals of
+    the IQM, on the weakest and the best theory only, so the middle ones stay readable), the
+    inductive curve bold grey. Right, with ``areas`` (``{theory or None: Estimate}``, ``None`` the
+    inductive learner's) and ``errors`` (the theories' held-out errors): each theory's area
+    against its error, the inductive learner's as a band: claims 2-4 at a glance."""
     plt = pyplot()
 
     sizes = sorted(s for (lrn, w, s) in curves if lrn == learner and w == weighting)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    both = areas is not None and errors is not None
+    fig, axes = plt.subplots(1, 2 if both else 1, figsize=(11.5 if both else 6.4, 4.4), squeeze=False)
+    ax = axes[0][0]
     cmap = plt.get_cmap("viridis")
     logs = np.log([s for s in sizes]) if sizes else np.array([])
     span = (logs.max() - logs.min()) or 1.0 if len(logs) else 1.0
-    for s, log in zip(sizes, logs):
+    colors = {s: cmap(0.9 * (log - logs.min()) / span) for s, log in zip(sizes, logs)}
+    for s in sizes:
         c = curves[(learner, weighting, s)]
-        color = cmap((log - logs.min()) / span)
-        ax.plot(c.episodes, c.iqm, color=color, lw=1.4, label=f"EBNN, {s}/action")
-        ax.fill_between(c.episodes, c.low, c.high, color=color, alpha=0.12)
+        ends = s in (sizes[0], sizes[-1])
+        ax.plot(c.episodes, c.iqm, color=colors[s], lw=2.0 if ends else 1.0, alpha=1.0 if ends else 0.8,
+                label=f"EBNN, {s}/action")  # fmt: skip
+        if ends:
+            ax.fill_between(c.episodes, c.low, c.high, color=colors[s], alpha=0.15)
     ind = curves.get((learner, "none", None))
     if ind is not None:
-        ax.plot(ind.episodes, ind.iqm, color="0.45", lw=3.5, label="inductive (no slopes)")
+        ax.plot(ind.episodes, ind.iqm, color="0.45", lw=3.0, label="inductive (no slopes)")
         ax.fill_between(ind.episodes, ind.low, ind.high, color="0.45", alpha=0.15)
     ax.set_xlabel("training episodes")
     ax.set_ylabel("success on the test starts (IQM over seeds)")
@@ -562,6 +571,31 @@ def plot_curves(curves: dict[tuple, Curve], learner: str, weighting: str, path: 
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right", ncol=2)
+    if both:
+        ax = axes[0][1]
+        known = [s for s in sizes if s in areas and s in errors]
+        x = np.array([errors[s] for s in known])
+        if areas.get(None) is not None and len(x):
+            band = [x.min() / 1.3, x.max() * 1.3]
+            ax.fill_between(band, areas[None].low, areas[None].high, color="0.45", alpha=0.2, lw=0)
+            ax.plot(band, [areas[None].point] * 2, color="0.45", lw=3.0, label="inductive (no slopes)")
+        below = False  # a label close to the last one's error goes under its whisker instead
+        previous = None
+        for s, xi in sorted(zip(known, x), key=lambda p: p[1]):
+            a = areas[s]
+            ax.errorbar([xi], [a.point], yerr=[[a.point - a.low], [a.high - a.point]], color=colors[s], marker="o",
+                        capsize=3, lw=1.5)  # fmt: skip
+            below = previous is not None and xi / previous < 1.06 and not below
+            at, offset, va = (a.low, -3, "top") if below else (a.high, 3, "bottom")
+            ax.annotate(str(s), (xi, at), textcoords="offset points", xytext=(0, offset), ha="center", va=va,
+                        fontsize=7)
+            previous = xi
+        ax.set_xscale("log")
+        ax.set_xlabel("theory's held-out error (state + reward MSE)")
+        ax.set_ylabel("area under the curve (IQM, 95% interval)")
+        ax.set_title("each theory's area against its error (labels: examples per action)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     save_figure(fig, path)
 

@@ -179,14 +179,7 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
     if relative and "TD3" not in by_method:
         raise ValueError("a threshold relative to TD3's final score needs TD3's runs")
     final = {name: R.scores(runs, window=1).final for name, runs in by_method.items()}
-    if relative:
-        td3_final = round(R.iqm(final["TD3"]), 9)  # a mean of 0.8s is 0.8000000000000002: no run would reach it
-        thresholds = {
-            f"TD3's final ({td3_final:.2f})": td3_final,
-            f"{threshold:g} x TD3's final": threshold * td3_final,
-        }
-    else:
-        thresholds = {f"{threshold:g}": threshold}
+    thresholds = thresholds_for(by_method, threshold, relative)  # TD3's final rounded: a mean of 0.8s is 0.80...02
     heads = " | ".join(f"frames to {t}" for t in thresholds)
     lines = [f"| method | seeds | area | {heads} | final score | stalled |", "|---" * (5 + len(thresholds)) + "|"]
     areas, frames_to = {}, {}
@@ -256,24 +249,51 @@ def report(by_method: dict[str, list[R.Run]], out: Path, threshold: float, reps:
 
 
 def plot(by_method: dict[str, list[R.Run]], path: Path, thresholds: dict[str, float], reps: int) -> None:
-    """Every method's IQM curve over seeds with its 95% band; the thresholds dotted."""
+    """Every method's IQM curve over seeds with its 95% band (the weak theory and the ablation
+    dashed), the thresholds dotted and named, the legend below the axes where it hides no curve."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(6.8, 5.2))
     for i, (name, runs) in enumerate(sorted(by_method.items())):
         c = R.aggregate(runs, window=1, reps=reps)
-        color = "0.3" if name == "TD3" else plt.get_cmap("tab10")(i)
-        ax.plot(c.episodes, c.iqm, color=color, lw=2.5 if name == "TD3" else 1.5, label=f"{name} ({c.seeds} seeds)")
-        ax.fill_between(c.episodes, c.low, c.high, color=color, alpha=0.12)
-    for t in thresholds.values():
-        ax.axhline(t, color="0.5", ls=":", lw=1)
+        color = "0.2" if name == "TD3" else plt.get_cmap("tab10")(i)
+        style = "--" if (ABLATION in name or name.endswith(", theory 64")) else "-"
+        width = 2.5 if name == "TD3" else 1.6
+        ax.plot(c.episodes, c.iqm, style, color=color, lw=width, label=f"{name} ({c.seeds} seeds)")
+        ax.fill_between(c.episodes, c.low, c.high, color=color, alpha=0.10)
+    for label, value in thresholds.items():
+        ax.axhline(value, color="0.5", ls=":", lw=1)
+        ax.annotate(label, (1.0, value), xycoords=("axes fraction", "data"), xytext=(-3, 2), textcoords="offset points",
+                    ha="right", va="bottom", fontsize=7, color="0.35")  # fmt: skip
     task = sorted({r.learner for runs in by_method.values() for r in runs})
     ax.set_xlabel("environment steps (frames)")
     ax.set_ylabel(f"{' / '.join(SCORE_LABEL.get(t, 'score') for t in task)} (IQM over seeds)")
     ax.set_title(f"{', '.join(task)}: EBNN-TD3 against TD3 (bands: 95% intervals)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, frameon=False)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def load_curves(path: Path) -> dict[str, list[R.Run]]:
+    """The runs of a committed ``continuous_curves.csv`` (method, task, theory, seed, frames, score), by method."""
+    points: dict[tuple, list] = {}
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            key = (r["method"], r["task"], int(r["theory_size"]), int(r["seed"]))
+            points.setdefault(key, []).append((int(r["frames"]), float(r["score"])))
+    out: dict[str, list[R.Run]] = {}
+    for (name, task, size, seed), rows in sorted(points.items()):
+        frames, score = map(np.array, zip(*sorted(rows)))
+        out.setdefault(name, []).append(R.Run(task, name, size, seed, frames, score))
+    return out
+
+
+def thresholds_for(by_method: dict[str, list[R.Run]], threshold: float, relative: bool) -> dict[str, float]:
+    """The report's thresholds: TD3's final score and ``threshold`` times it, or ``threshold`` itself."""
+    if not relative:
+        return {f"{threshold:g}": threshold}
+    td3_final = round(R.iqm(R.scores(by_method["TD3"], window=1).final), 9)
+    return {f"TD3's final ({td3_final:.2f})": td3_final, f"{threshold:g} x TD3's final": threshold * td3_final}
 
 
 def main(argv=None) -> None:
@@ -286,12 +306,21 @@ def main(argv=None) -> None:
     parser.add_argument("--tuning", help="the tuning runs' folder (one folder per method): their table")
     parser.add_argument("--kept", help="one method's tuning folder: print its kept setting as overrides")
     parser.add_argument("--write", type=Path, help="with --kept: the task's config file to write the kept values into")
+    parser.add_argument("--plot-curves", type=Path, help="a committed continuous_curves.csv: its figure, into --out")
     args = parser.parse_args(argv)
     if args.kept:
         tuned, _, best = kept(Path(args.kept))
         for key, value in zip(tuned, best) if args.write else ():
             set_value(args.write, key, value)
         print(" ".join(f"{k}={v}" for k, v in zip(tuned, best)))
+        return
+    if args.plot_curves:
+        if not args.out:
+            parser.error("--plot-curves needs --out")
+        by_method = load_curves(args.plot_curves)
+        relative = args.relative_threshold is not None
+        threshold = args.relative_threshold if relative else args.threshold
+        plot(by_method, Path(args.out) / "continuous.png", thresholds_for(by_method, threshold, relative), 2000)
         return
     if not args.run_dirs or not args.out:
         parser.error("give RUN_DIR ... and --out (or --kept TUNE_DIR)")

@@ -29,6 +29,9 @@ def main(cfg: DictConfig) -> None:
         out.mkdir(parents=True, exist_ok=True)
         with atomic_write(out / "headline.md") as f:
             f.write(headline(R.group(runs), cfg.window, cfg.reps, " + ".join(paths)))
+        if cfg.get("figures"):  # the Fig. 4 figures too, from the same curves
+            groups = R.group(runs)
+            write_figures(groups, {c: R.scores(m, cfg.window) for c, m in groups.items()}, cfg, out)
         print((out / "headline.md").read_text())
         return
     refuse_overwrite(out / "summary.md", cfg.overwrite, "Fig. 4 results")
@@ -40,13 +43,9 @@ def main(cfg: DictConfig) -> None:
     R.write_curves_csv(runs, out / "fig4_curves.csv")
     with atomic_write(out / "headline.md") as f:
         f.write(headline(groups, cfg.window, cfg.reps, "fig4_curves.csv"))
+    write_figures(groups, scored, cfg, out, curves)
     sections = []
     for learner in sorted({c[0] for c in curves}):
-        suffix = "" if learner == "local_quadratic" else "_mlp"
-        for weighting, tag, title in (("lob", "a", "with LOB*"), ("uniform", "b", "uniform slope weights")):
-            if any(c[0] == learner and c[1] == weighting for c in curves):
-                name = f"fig4{tag}.png" if not suffix else f"fig4{suffix}{'' if weighting == 'lob' else '_uniform'}.png"
-                R.plot_curves(curves, learner, weighting, out / name, f"EBNN ({learner}), {title}")
         claims = R.check_claims(scored, R.read_theory_errors(Path(cfg.fig3c)), learner=learner, reps=cfg.reps)
         gains = {c: R.late_gain(curve) for c, curve in curves.items() if c[0] == learner}
         sections.append(_section(learner, claims, gains))
@@ -55,6 +54,24 @@ def main(cfg: DictConfig) -> None:
     with atomic_write(out / "summary.md") as f:
         f.write(_summary(sections, tuning, runs, list(cfg.get("notes", [])), used_settings(groups), profile))
     print((out / "summary.md").read_text())
+
+
+def write_figures(groups: dict, scored: dict, cfg: DictConfig, out: Path, curves: dict | None = None) -> None:
+    """Fig. 4a/4b per learner (``fig4a.png``, ``fig4b.png``; ``fig4_mlp.png``, ``fig4_mlp_uniform.png``):
+    the curves, and each theory's area against its held-out error beside them."""
+    curves = curves or {cond: R.aggregate(members, cfg.window, cfg.reps) for cond, members in groups.items()}
+    errors = R.read_theory_errors(Path(cfg.fig3c))
+    for learner in sorted({c[0] for c in curves}):
+        suffix = "" if learner == "local_quadratic" else "_mlp"
+        for weighting, tag, title in (("lob", "a", "with LOB*"), ("uniform", "b", "uniform slope weights")):
+            if not any(c[0] == learner and c[1] == weighting for c in curves):
+                continue
+            name = f"fig4{tag}.png" if not suffix else f"fig4{suffix}{'' if weighting == 'lob' else '_uniform'}.png"
+            areas = {s: R.estimate(R.iqm, sc.area, reps=cfg.reps) for (lrn, w, s), sc in scored.items()
+                     if lrn == learner and w == weighting}  # fmt: skip
+            if (learner, "none", None) in scored:
+                areas[None] = R.estimate(R.iqm, scored[(learner, "none", None)].area, reps=cfg.reps)
+            R.plot_curves(curves, learner, weighting, out / name, f"EBNN ({learner}), {title}", areas, errors)
 
 
 def headline(groups: dict, window: int, reps: int, source: str) -> str:

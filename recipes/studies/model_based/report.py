@@ -22,6 +22,16 @@ from recipes.studies.model_based import tables as M
 @hydra.main(config_path="../../config", config_name="model_based", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     out = Path(cfg.results_dir)
+    if cfg.get("curves_csv"):  # the figure alone, from the committed per-run curves
+        refuse_overwrite(out / "model_based.png", cfg.overwrite, "the model-based figure")
+        groups = R.group(M.load_curves(cfg.curves_csv), key=M.condition, sort=True)
+        table = M.rows(groups, cfg.window, cfg.reps)
+        fig3c = {0.0: Path(cfg.fig3c), float(cfg.noise): Path(cfg.noisy_fig3c)}
+        errors = {level: R.read_theory_errors(fig3c[level]) for level in sorted({r.noise for r in table})}
+        out.mkdir(parents=True, exist_ok=True)
+        M.plot(table, errors, out / "model_based.png")
+        print(f"wrote {out / 'model_based.png'}")
+        return
     refuse_overwrite(out / "model_based.md", cfg.overwrite, "model-based results")
     fig4 = R.load_runs(cfg.fig4_dirs)
     today = R.load_finished([*cfg.sweep_dirs, *cfg.noisy_dirs])

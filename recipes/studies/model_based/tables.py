@@ -175,11 +175,8 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
             err = np.array([[p[1].point - p[1].low for p in pts], [p[1].high - p[1].point for p in pts]])
             lw = 2.4 if m == "gated+lob" else 1.4
             ax.errorbar(x, y, yerr=err, color=colors[m], marker="o", ms=4, lw=lw, capsize=2, label=label(m))
-            if m == "lob":  # which theory each point is
-                sizes = sorted((errors[level][r.theory], r.theory) for r in mine if r.method == m)
-                for (xi, size), yi in zip(sizes, y):
-                    ax.annotate(str(size), (xi, yi), textcoords="offset points", xytext=(2, 5), fontsize=6, color="C0")
         ax.set_xscale("log")
+        _theory_axis(ax, sorted({(errors[level][r.theory], r.theory) for r in mine if r.theory is not None}))
         ax.set_xlabel("theory's held-out error (state + reward MSE)")
         ax.set_ylabel("area under the learning curve (IQM)")
         name = "local quadratic Q" if learner == "local_quadratic" else "neural Q"
@@ -188,6 +185,45 @@ def plot(table: list[Row], errors: dict[float, dict[int, float]], path: Path) ->
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def _theory_axis(ax, theories: list[tuple[float, int]]) -> None:
+    """Which theory each error is, on a top axis: theories whose errors lie within 5% of each other
+    share one label (``3243, 8192``) instead of printing over each other."""
+    groups: list[list[tuple[float, int]]] = []
+    for error, size in theories:
+        if groups and error / groups[-1][0][0] < 1.05:
+            groups[-1].append((error, size))
+        else:
+            groups.append([(error, size)])
+    top = ax.secondary_xaxis("top")
+    top.set_xticks([float(np.exp(np.mean(np.log([e for e, _ in g])))) for g in groups])
+    top.set_xticklabels([", ".join(str(s) for _, s in sorted(g, key=lambda x: x[1])) for g in groups], fontsize=6,
+                        rotation=90)  # fmt: skip
+    top.minorticks_off()
+    top.set_xlabel("theory (examples per action)", fontsize=7)
+
+
+def load_curves(path) -> list[R.Run]:
+    """The runs of a committed ``model_based_curves.csv`` (:func:`write_curves`), with the settings
+    :func:`condition` reads (the planner's name, the actuation noise) rebuilt from its columns."""
+    import csv
+    from collections import defaultdict
+
+    points = defaultdict(list)
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            key = (r["method"], r["learner"], float(r["noise"]), int(r["theory_size"]), int(r["seed"]))
+            points[key].append((int(r["episode"]), float(r["success_rate"])))
+    runs = []
+    for (m, learner, level, size, seed), rows in points.items():
+        planner, _, weighting = m.partition("+") if "+" in m else (m, "", "none")
+        if planner in ("lob", "uniform", "none"):
+            planner, weighting = "none", m
+        episodes, success = map(np.array, zip(*sorted(rows)))
+        settings = {"planner": {"name": planner}, "task": {"actuation_noise": level}}
+        runs.append(R.Run(learner, weighting, size, seed, episodes, success, settings))
+    return runs
 
 
 def trust_on_visited(run: R.Run) -> tuple[np.ndarray, np.ndarray]:
