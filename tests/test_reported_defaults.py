@@ -99,3 +99,24 @@ def test_a_tuning_step_writes_what_it_keeps_into_the_group_file(tmp_path):
     assert "inductive_neighbours: 40" in written and written.startswith("# The paper's instance-based Q")
     assert composed(config, "train", []).learner.inductive_neighbours == 40  # what the next step composes
     assert (tuning.CONFIG / "learner" / "local_quadratic.yaml").read_text() != written  # the recipes' own untouched
+
+
+@pytest.mark.parametrize(
+    "sweep, tuned",
+    [
+        ("tune_gated", {"planner.trust_error", "planner.full_trust_error"}),
+        ("tune_gated_terminal", {"planner.terminal_trust_error", "planner.terminal_full_trust_error"}),
+        ("tune_gated_prior", {"planner.prior_trust"}),
+        ("tune_gated_measure", {"planner.trust_measure"}),
+        ("tune_dyna", {"planner.rollouts", "planner.horizon"}),
+        ("tune_lookahead", {"planner.depth", "planner.terminal_reward"}),
+    ],
+)
+def test_a_tuning_step_sweeps_its_own_grid_only(sweep, tuned):
+    """A later step composes the earlier steps' kept values from the config files: it must not
+    sweep their grids again (main: the gate's second step inherited the first step's grid)."""
+    with initialize_config_dir(config_dir=str(tuning.CONFIG), version_base="1.3"):
+        cfg = compose("train", overrides=[f"+sweep={sweep}"], return_hydra_config=True)
+    assert set(cfg.hydra.sweeper.params) == tuned | {"theory_size", "seed"}
+    subdir = OmegaConf.to_container(cfg.hydra.sweep, resolve=False)["subdir"]
+    assert all(f"${{{key}}}" in subdir for key in tuned), subdir  # a run's folder names every setting its step varies

@@ -41,8 +41,15 @@ def write_tables(sweep_dirs: list[str], out: Path, against: Path | None = None) 
     lines = [f"# {out.stem.replace('_', ' ').capitalize()}", "",
              "Every setting each tuning sweep tried (validation starts, tuning seeds, never the test starts), the "
              "score a setting is kept by (the mean over its runs of each run's mean validation success over "
-             "its curve) and the one kept, which the sweep's config file holds as its default.",
-             f"Regenerate: `python recipes/studies/tuned.py --table {out.name} SWEEP_DIR ...`."]  # fmt: skip
+             "its curve) and the one kept."]  # fmt: skip
+    command = f"python recipes/studies/tuned.py --table {out.name} SWEEP_DIR ..."
+    if against is None:
+        lines[-1] += " The sweep's config file holds the kept setting as its default."
+    else:
+        lines[-1] += (f" The config files hold the settings kept in {against.name} instead (the tuning of the runs "
+                      "the reported results were made with); the last table sets the two side by side.")  # fmt: skip
+        command += f" --against {against.name}"
+    lines.append(f"Regenerate: `{command}`.")
     for sweep in map(Path, sweep_dirs):
         runs = R.load_runs([sweep])
         if not runs:

@@ -10,15 +10,7 @@
 # (every setting tried: recipes/results/model_based_tuning.md).
 #   python recipes/train.py -m +sweep=tune_gated
 defaults:
-  - override /hydra/launcher: joblib
-  - override /planner: gated
-episodes: 60
-evaluation:
-  split: validation
-logging:
-  rerun: false
-progress: false
-weighting: lob
+  - tune_gated_protocol
 planner:
   terminal_trust_error: null   # this step tunes the per-state trust alone; the terminal factor is the next step
   prior_trust: 0.0             # and the prior trust the third (sweep/tune_gated_prior.yaml)
@@ -31,7 +23,3 @@ hydra:
     params:
       planner.trust_error: 0.1,0.2,0.4
       planner.full_trust_error: 0.02,0.05
-      theory_size: 13,202,8192
-      seed: 100,101,102
-  launcher:
-    n_jobs: 2

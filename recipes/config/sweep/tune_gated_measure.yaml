@@ -7,16 +7,11 @@
 # actuation noise as the theory's error; the tuning, like the others', is on the deterministic task.
 #   python recipes/train.py -m +sweep=tune_gated_measure
 defaults:
-  - tune_gated
-planner:
-  terminal_trust_error: 1.0
-  prior_trust: 0.5
+  - tune_gated_protocol
 hydra:
   sweep:
     dir: multirun/tune_gated_measure
     subdir: measure_${planner.trust_measure}/theory_${theory_size}/seed_${seed}
   sweeper:
     params:
-      planner.trust_error: 0.2
-      planner.full_trust_error: 0.05
       planner.trust_measure: error,bias

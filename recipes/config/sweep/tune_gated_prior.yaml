@@ -6,16 +6,13 @@
 # second step's kept learner (its runs repeated here to score the comparison).
 #   python recipes/train.py -m +sweep=tune_gated_prior
 defaults:
-  - tune_gated
+  - tune_gated_protocol
 planner:
-  terminal_trust_error: 1.0   # the factor on again, as the second step kept it
-  trust_measure: error        # (sweep/tune_gated.yaml's: the fourth step tunes it)
+  trust_measure: error        # the fourth step tunes it
 hydra:
   sweep:
     dir: multirun/tune_gated_prior
     subdir: prior_${planner.prior_trust}/theory_${theory_size}/seed_${seed}
   sweeper:
     params:
-      planner.trust_error: 0.2
-      planner.full_trust_error: 0.05
       planner.prior_trust: 0.0,0.5,1.0
