@@ -120,6 +120,8 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         k = self.tensor_keys
         reward, done, terminated = (self._get(tensordict, ("next", key)) for key in (k.reward, k.done, k.terminated))
         obs, next_obs = self._get(tensordict, k.observation), self._get(tensordict, ("next", k.observation))
+        F._check_finite(**{repr(k.observation): obs, repr(("next", k.observation)): next_obs,
+                            repr(("next", k.reward)): reward})  # fmt: skip
         time_dim = self._get_time_dim(None, tensordict) - tensordict.ndim - 1
         # a step whose successor in the data is not its successor in the world ends its return there
         cut = done.bool() | F.successor_cuts(obs, next_obs, done, tensordict.get(k.traj_ids, None), time_dim=time_dim)

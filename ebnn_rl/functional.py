@@ -96,12 +96,26 @@ def _check_unit_interval(**values) -> None:
         else:
             inside = bool(torch.isfinite(v).all() and (v >= 0).all() and (v <= 1).all())
         if not inside:
-            raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+            got = repr(value) if v.numel() == 1 else _extent(v)
+            raise ValueError(f"{name} must lie in [0, 1], got {got}")
+
+
+def _extent(t: torch.Tensor) -> str:
+    """A tensor's range in a few words, for an error message (a batch's values would fill a screen)."""
+    finite = t[torch.isfinite(t)]
+    where = f"min {finite.min().item():.3g}, max {finite.max().item():.3g}" if finite.numel() else "no finite entry"
+    return f"{where}, {int((~torch.isfinite(t)).sum())} NaN or inf of {t.numel()}"
 
 
 def _check_finite(**tensors) -> None:
-    for name, t in tensors.items():
-        if t.dtype.is_floating_point and checks_value(t) and not torch.isfinite(t).all():
+    checked = {name: t for name, t in tensors.items() if t.dtype.is_floating_point and checks_value(t)}
+    if len(checked) > 1:  # one read for all: a sum in float64 is finite iff every entry is
+        sums = torch.stack([t.sum(dtype=torch.float64).to(next(iter(checked.values())).device)
+                            for t in checked.values()])  # fmt: skip
+        if bool(torch.isfinite(sums).all()):
+            return
+    for name, t in checked.items():  # name the first at fault
+        if not torch.isfinite(t).all():
             raise ValueError(f"{name} has NaN or inf entries")
 
 

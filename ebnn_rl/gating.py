@@ -142,7 +142,9 @@ class TheoryTrust:
                  terminal_full_trust_error: float = 0.5, prior_trust: float = 0.5,
                  measure: str = "bias"):  # fmt: skip
         trust_from_errors(torch.zeros(1, 1), max_error, full_trust_error)  # checks them
-        terminal_trust(torch.zeros(1), terminal_max_error, terminal_full_trust_error)  # and these
+        if terminal_max_error is not None and not 0 <= terminal_full_trust_error < terminal_max_error < float("inf"):
+            raise ValueError("need 0 <= terminal_full_trust_error < terminal_max_error < inf, got "
+                             f"{terminal_full_trust_error!r}, {terminal_max_error!r}")  # fmt: skip
         self.prior_trust = _check_prior(prior_trust)
         if measure not in MEASURES:
             raise ValueError(f"measure must be one of {MEASURES}, got {measure!r}")
@@ -156,6 +158,7 @@ class TheoryTrust:
         self.max_error, self.full_trust_error = float(max_error), float(full_trust_error)
         self.terminal_max_error, self.terminal_full_trust_error = terminal_max_error, float(terminal_full_trust_error)
         self.errors, self._tree, self.terminal = torch.zeros(0, dtype=torch.float64), None, 0.0
+        self.obs_dim: int | None = None  # d of the fitted states
         self.residuals = torch.zeros(0, 0, dtype=torch.float64)  # measure="bias": each step's ρ [N, d + 1]
 
     def errors_of(self, data: TensorDictBase) -> torch.Tensor:
@@ -184,7 +187,9 @@ class TheoryTrust:
         if data.batch_dims != 1:
             raise ValueError(f"fit takes flat transitions [N], got batch size {tuple(data.batch_size)}")
         observation = data.get(self.explainer.tensor_keys.observation)
+        _check_finite(observation=observation)
         errors = self.errors_of(data).reshape(-1).double()
+        self.obs_dim = observation.shape[-1]
         self.errors, self._tree = errors, None
         if self.measure == "bias":
             self.residuals = self.residuals_of(data).double()
@@ -224,8 +229,11 @@ class TheoryTrust:
         return (self.measure == "error" and bool(self.errors.min() >= self.max_error)) or self.terminal == 0
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
-        if observation.ndim < 1:
-            raise ValueError(f"observation must be [*B, d], got shape {tuple(observation.shape)}")
+        fitted = self.obs_dim if self._tree is not None else None  # the states measured have d entries
+        d = observation.shape[-1] if observation.ndim else 0
+        if d < 1 or d != (fitted or d):
+            raise ValueError(f"observation must be [*B, {fitted or 'd'}], got shape {tuple(observation.shape)}")
+        _check_finite(observation=observation)
         lead = observation.shape[:-1]
         if self._tree is None:
             return torch.full((*lead, 1), self.prior_trust, dtype=observation.dtype, device=observation.device)

@@ -99,11 +99,8 @@ class ActionModels(nn.Module):
 
     def __init__(self, obs_dim: int, num_actions: int, hidden: int | Sequence[int] = 12, angle_dims=()):
         super().__init__()
-        hidden = (hidden,) if isinstance(hidden, int) else tuple(int(h) for h in hidden)
-        if obs_dim <= 0 or num_actions <= 0 or not hidden or min(hidden) <= 0:
-            raise ValueError(
-                f"obs_dim, num_actions and hidden must be positive, got {obs_dim}, {num_actions}, {hidden}"
-            )
+        hidden = tuple(hidden) if isinstance(hidden, Sequence) else (hidden,)
+        _check_sizes(obs_dim=obs_dim, num_actions=num_actions, hidden=hidden)
         angle_dims = check_angle_dims(angle_dims, obs_dim)
         self.obs_dim, self.num_actions, self.hidden, self.angle_dims = obs_dim, num_actions, hidden, angle_dims
         in_dim = obs_dim + len(angle_dims)
@@ -346,10 +343,9 @@ class ActionModels(nn.Module):
         ``transitions`` by :meth:`renormalise`, which keeps every prediction; otherwise the
         weights are drawn afresh and the normalisation set from ``transitions``.
         """
-        if steps <= 0 or batch_size <= 0 or lr <= 0:
-            raise ValueError(f"steps, batch_size and lr must be positive, got {steps}, {batch_size}, {lr}")
+        _check_budget(steps=steps, batch_size=batch_size, lr=lr)
         prior = torch.as_tensor(prior, dtype=torch.float32)
-        if prior.shape not in ((), (self.num_actions,)) or not (prior >= 0).all():
+        if prior.shape not in ((), (self.num_actions,)) or not ((prior >= 0) & torch.isfinite(prior)).all():
             raise ValueError(f"prior must be non-negative (one value, or one per action), got {prior.tolist()}")
         obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
         generator = torch.Generator().manual_seed(seed)
@@ -452,8 +448,36 @@ class ActionModels(nn.Module):
             models.load_state_dict(payload["state_dict"])
         except (RuntimeError, KeyError) as err:
             raise ValueError(f"{path} has weights that do not fit its own config: {err}") from None
+        _check_finite_weights(path, models)
         models.metadata = dict(metadata)
         return models
+
+
+def _check_sizes(**sizes) -> None:
+    """A theory's sizes: positive integers (``hidden`` a non-empty sequence of them)."""
+    flat = [v for value in sizes.values() for v in (value if isinstance(value, tuple) else (value,))]
+    whole = all(isinstance(v, int) and not isinstance(v, bool) for v in flat)
+    if not whole or min(flat, default=0) <= 0 or not sizes.get("hidden", (1,)):
+        raise ValueError(f"{', '.join(sizes)} must be positive integers, got {sizes}")
+
+
+def _check_budget(*, steps, batch_size, lr) -> None:
+    """A fit's budget: whole positive ``steps`` and ``batch_size``, a finite positive ``lr``; one
+    ``ValueError`` naming each one at fault."""
+    bad = []
+    for name, value in (("steps", steps), ("batch_size", batch_size)):
+        if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+            bad.append(f"{name} must be a positive integer, got {value!r}")
+    if not (isinstance(lr, int | float) and 0 < lr < math.inf):
+        bad.append(f"lr must be a finite number > 0, got {lr!r}")
+    if bad:
+        raise ValueError("; ".join(bad))
+
+
+def _check_finite_weights(path: str, model: nn.Module) -> None:
+    """A loaded theory whose weights or normalisation hold NaN or inf predicts nothing: refused."""
+    if not all(torch.isfinite(t).all() for t in model.state_dict().values() if t.is_floating_point()):
+        raise ValueError(f"{path} holds NaN or inf weights: a theory that predicts nothing")
 
 
 def _unpack(transitions: TensorDictBase, obs_dim: int, like: torch.Tensor):
@@ -463,6 +487,11 @@ def _unpack(transitions: TensorDictBase, obs_dim: int, like: torch.Tensor):
     if missing:
         raise KeyError(f"transitions lack the keys {missing}")
     obs, act, nxt, rew = (transitions.get(k) for k in keys)
+    for name, value, n in (("observation", obs, obs_dim), (("next", "observation"), nxt, obs_dim),
+                           (("next", "reward"), rew, 1)):  # fmt: skip
+        if value.numel() != transitions.batch_size.numel() * n:
+            raise ValueError(f"transitions[{name!r}] must hold {n} entries per transition, got shape "
+                             f"{tuple(value.shape)} for batch {tuple(transitions.batch_size)}")  # fmt: skip
     obs, nxt, rew = (x.to(like).reshape(-1, n) for x, n in ((obs, obs_dim), (nxt, obs_dim), (rew, 1)))
     act = act.to(like.device)
     act = act.reshape(len(obs), -1) if act.ndim > transitions.batch_dims else act.reshape(len(obs))

@@ -13,8 +13,8 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value.advantages import ValueEstimatorBase
 
+from ebnn_rl import _checks, keys
 from ebnn_rl import functional as F
-from ebnn_rl import keys
 from ebnn_rl._utils import network_keys, require
 from ebnn_rl.estimators import PrecomputedTargets, TDLambdaSlopeEstimator
 from ebnn_rl.models import action_index
@@ -26,7 +26,7 @@ _TRACE = {ValueEstimators.TD0: 0.0, ValueEstimators.TD1: 1.0, ValueEstimators.TD
 _INPUT_GRADIENTS = ("auto", "backward", "forward")
 
 
-class EBNNLoss(LossModule):
+class EBNNLoss(_checks.CheckedWeights, LossModule):
     """E6: ``L = mean_t (Q(s_t, a_t) − Q̂_t)² + β · mean_t C_t ‖∂Q(s, a_t)/∂s |_{s_t} − ∇̂_t‖²``.
 
     Tangent Prop (Simard et al. 1992) with LOB*'s slope weights, the paper's section 2.2, in
@@ -109,8 +109,7 @@ class EBNNLoss(LossModule):
     ):
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
-        if not 0 <= float(slope_coef) < float("inf"):
-            raise ValueError(f"slope_coef must be non-negative and finite, got {slope_coef!r}")
+        slope_coef = _checks.coefficient("slope_coef", slope_coef)
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
         if input_gradient not in _INPUT_GRADIENTS:
@@ -198,6 +197,7 @@ class EBNNLoss(LossModule):
         slope_target = self._get(data, k.slope_target).detach() if use_slopes else None
         action = self._get(data, k.action)
         observation = self._get(data, k.observation).detach()
+        F._check_finite(**{repr(k.observation): observation})
         if use_slopes and self._backward_slopes():
             observation = observation.requires_grad_(True)
         # ∂Q/∂s needs autograd even when the caller evaluates under no_grad
@@ -270,9 +270,9 @@ class EBNNLoss(LossModule):
     def _slope_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
         if self.weighting == "uniform":
             return torch.ones_like(like)
-        weight = self._get(tensordict, self.tensor_keys.slope_weight).squeeze(-1)
-        F._check_finite(slope_weight=weight)
-        return weight.to(like.dtype)
+        key = self.tensor_keys.slope_weight
+        weight = _checks.unit_interval(key, self._get(tensordict, key), like.numel())
+        return weight.reshape(like.shape).to(like.dtype)
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
         return require(tensordict, key, self)

@@ -23,7 +23,16 @@ from torch import nn
 from ebnn_rl import functional as F
 from ebnn_rl.functional import check_angle_dims
 from ebnn_rl.io import atomic_write
-from ebnn_rl.models import _STD_FLOOR, _encode_angles, _unpack, _wrap_entries, adam_cosine
+from ebnn_rl.models import (
+    _STD_FLOOR,
+    _check_budget,
+    _check_finite_weights,
+    _check_sizes,
+    _encode_angles,
+    _unpack,
+    _wrap_entries,
+    adam_cosine,
+)
 
 __all__ = ["StateActionModel"]
 
@@ -42,9 +51,8 @@ class StateActionModel(nn.Module):
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: int | Sequence[int] = 32, angle_dims=()):
         super().__init__()
-        hidden = (hidden,) if isinstance(hidden, int) else tuple(int(h) for h in hidden)
-        if obs_dim <= 0 or action_dim <= 0 or not hidden or min(hidden) <= 0:
-            raise ValueError(f"obs_dim, action_dim and hidden must be positive, got {obs_dim}, {action_dim}, {hidden}")
+        hidden = tuple(hidden) if isinstance(hidden, Sequence) else (hidden,)
+        _check_sizes(obs_dim=obs_dim, action_dim=action_dim, hidden=hidden)
         self.angle_dims = check_angle_dims(angle_dims, obs_dim)
         self.obs_dim, self.action_dim, self.hidden = obs_dim, action_dim, hidden
         in_dim = obs_dim + len(self.angle_dims) + action_dim
@@ -103,15 +111,16 @@ class StateActionModel(nn.Module):
         "observation" / "reward")``): Adam, cosine schedule, ``steps`` minibatches of
         ``batch_size`` (all when fewer), loss the normalised squared error plus
         ``prior / n · ‖W‖²``. Fresh weights and normalisation; seeded."""
-        if steps <= 0 or batch_size <= 0 or lr <= 0 or not prior >= 0:
-            raise ValueError(
-                f"steps, batch_size, lr must be positive and prior >= 0, got {steps}, {batch_size}, {lr}, {prior}"
-            )
+        _check_budget(steps=steps, batch_size=batch_size, lr=lr)
+        if not (isinstance(prior, int | float) and 0 <= prior < math.inf):
+            raise ValueError(f"prior must be a finite number >= 0, got {prior!r}")
         obs, act, nxt, rew = _unpack(transitions, self.obs_dim, self.in_mean)
         if act.shape != (len(obs), self.action_dim) or not act.dtype.is_floating_point:
             raise ValueError(
                 f"transitions['action'] must be real-valued [N, {self.action_dim}], got {tuple(act.shape)}"
             )
+        if not torch.isfinite(act).all():
+            raise ValueError("transitions['action'] has NaN or inf entries")
         if len(obs) < 2:
             raise ValueError(f"fit needs at least 2 transitions, got {len(obs)}")
         generator = torch.Generator().manual_seed(seed)
@@ -171,6 +180,11 @@ class StateActionModel(nn.Module):
         ):
             raise ValueError(f"{path} is not a StateActionModel file of version {_FORMAT_VERSION}")
         model = cls(**payload["config"])
-        model.load_state_dict(payload["state_dict"])
+        try:
+            model.load_state_dict(payload["state_dict"])
+        except RuntimeError as err:  # weights of another shape than the file's own config
+            raise ValueError(f"{path}'s weights do not fit its config {payload['config']}: {err}") from None
+        _check_finite_weights(path, model)
         model.metadata = dict(payload.get("metadata", {}))
         return model
+

@@ -19,13 +19,13 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import DDPGLoss, TD3Loss
 from torchrl.objectives.value import TD0Estimator
 
+from ebnn_rl import _checks, keys
 from ebnn_rl import functional as F
-from ebnn_rl import keys
 
 __all__ = ["EBNNDDPGLoss", "EBNNTD3Loss", "MAGELoss"]
 
 
-class _ActionSlopes:
+class _ActionSlopes(_checks.CheckedWeights):
     """E6's slope term for an actor-critic loss: its constructor takes the parent's arguments plus
     ``slope_coef`` / ``action_slope_coef``; the keys of the explained transitions
     (:class:`EBNNTD3Loss`, :class:`EBNNDDPGLoss`). The loss
@@ -38,11 +38,22 @@ class _ActionSlopes:
     def __init__(self, actor_network, critic, *, slope_coef: float = 0.1, action_slope_coef: float | None = None,
                  **loss_kwargs):  # fmt: skip
         super().__init__(actor_network, critic, **loss_kwargs)
-        action_slope_coef = slope_coef if action_slope_coef is None else action_slope_coef
-        for name, value in (("slope_coef", slope_coef), ("action_slope_coef", action_slope_coef)):
-            if not 0 <= value < float("inf"):
-                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
-        self.slope_coef, self.action_slope_coef = float(slope_coef), float(action_slope_coef)
+        self.slope_coef = _checks.coefficient("slope_coef", slope_coef)
+        action_slope_coef = self.slope_coef if action_slope_coef is None else action_slope_coef
+        self.action_slope_coef = _checks.coefficient("action_slope_coef", action_slope_coef)
+
+    def _checked_critic_loss(self, parent_loss, tensordict: TensorDictBase):
+        """The parent's critic loss on a checked batch (:func:`ebnn_rl._checks.transitions`), plus
+        :meth:`slope_loss`."""
+        k = self.tensor_keys
+        _checks.transitions(self, tensordict, k, real_actions=True, flat=True)
+        with _checks.networks_on(self, tensordict, k.observation, k.action):
+            return self._plus_slopes(parent_loss(tensordict), tensordict)
+
+    def _checked_actor_loss(self, parent_loss, tensordict: TensorDictBase):
+        _checks.observations(self, tensordict, self.tensor_keys.observation)
+        with _checks.networks_on(self, tensordict, self.tensor_keys.observation):
+            return parent_loss(tensordict)
 
     def _plus_slopes(self, critic_loss: tuple[torch.Tensor, dict], tensordict: TensorDictBase):
         """The parent's ``(critic loss, metadata)`` plus :meth:`slope_loss` and its diagnostics."""
@@ -67,10 +78,10 @@ class _ActionSlopes:
             )
         if tensordict.batch_dims != 1:
             raise ValueError(f"{name} takes a flat batch of transitions [B], got {tuple(tensordict.batch_size)}")
+        self._check_explanations(tensordict)
         state_target, action_target = self.slope_targets(tensordict)
         state_slope, action_slope = self._critic_slopes(tensordict)  # [n, B, d], [n, B, m]
         weight = tensordict.get(k.slope_weight).reshape(-1).to(state_slope.dtype)  # C_t [B]
-        F._check_finite(slope_weight=weight)
         state_sq = (state_slope - state_target).pow(2).sum(-1)  # [n, B]
         action_sq = (action_slope - action_target).pow(2).sum(-1)
         per_step = (weight * (self.slope_coef * state_sq + self.action_slope_coef * action_sq)).sum(0)  # [B]
@@ -79,6 +90,16 @@ class _ActionSlopes:
         info = {"slope_error": state_sq.mean().detach(), "action_slope_error": action_sq.mean().detach(),
                 "slope_weight": weight.mean().detach()}  # fmt: skip
         return loss, info
+
+    def _check_explanations(self, tensordict: TensorDictBase) -> None:
+        """The explainer's keys of the batch's sizes (``B`` steps, ``d`` state and ``m`` action
+        entries), finite, and ``C_t`` in ``[0, 1]``."""
+        k, get = self.tensor_keys, tensordict.get
+        (b, d), m = get(k.observation).shape, get(k.action).shape[-1]
+        for key, shape in ((k.model_jacobian, (b, d, d)), (k.reward_gradient, (b, d)),
+                           (k.model_action_jacobian, (b, d, m)), (k.reward_action_gradient, (b, m))):  # fmt: skip
+            _checks.shaped(key, get(key), shape)
+        _checks.unit_interval(k.slope_weight, get(k.slope_weight), b)
 
     @torch.no_grad()
     def slope_targets(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,8 +173,12 @@ class EBNNTD3Loss(_ActionSlopes, TD3Loss):
     default_keys = _AcceptedKeys
 
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """TD3's critic loss plus :meth:`slope_loss`."""
-        return self._plus_slopes(super().value_loss(tensordict), tensordict)
+        """TD3's critic loss plus :meth:`slope_loss`, on a checked batch."""
+        return self._checked_critic_loss(super().value_loss, tensordict)
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """TD3's actor loss, on a checked batch."""
+        return self._checked_actor_loss(super().actor_loss, tensordict)
 
     def _critic_slopes(self, tensordict):
         return _critic_slopes(self, tensordict)
@@ -187,8 +212,12 @@ class EBNNDDPGLoss(_ActionSlopes, DDPGLoss):
     default_keys = _AcceptedKeys
 
     def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """DDPG's critic loss plus :meth:`slope_loss`."""
-        return self._plus_slopes(super().loss_value(tensordict), tensordict)
+        """DDPG's critic loss plus :meth:`slope_loss`, on a checked batch."""
+        return self._checked_critic_loss(super().loss_value, tensordict)
+
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """DDPG's actor loss, on a checked batch."""
+        return self._checked_actor_loss(super().loss_actor, tensordict)
 
     def _critic_slopes(self, tensordict):
         """``∂Q/∂s`` ``[1, B, d]`` and ``∂Q/∂a`` ``[1, B, m]``, differentiable in the critic (a double backward)."""
@@ -213,7 +242,7 @@ class EBNNDDPGLoss(_ActionSlopes, DDPGLoss):
             return self.value_network(td).get(k.state_action_value)
 
 
-class MAGELoss(TD3Loss):
+class MAGELoss(_checks.CheckedWeights, TD3Loss):
     """The action-gradient critic of MAGE (D'Oro & Jaśkowski 2020), a baseline for EBNN-TD3 on the
     same theory: the critic is trained to make the *action gradient* of its TD error through the
     model vanish, at the actor's actions on real states,
@@ -244,19 +273,22 @@ class MAGELoss(TD3Loss):
         super().__init__(actor_network, qvalue_network, **td3_kwargs)
         if not callable(model):
             raise TypeError(f"model must be a model(observation, action) -> (next_observation, reward), got {model!r}")
-        for name, value in (("gradient_coef", gradient_coef), ("td_coef", td_coef)):
-            if not 0 <= value < float("inf"):
-                raise ValueError(f"{name} must be non-negative and finite, got {value!r}")
-        self.model, self.gradient_coef, self.td_coef = model, float(gradient_coef), float(td_coef)
+        self.model = model
+        self.gradient_coef = _checks.coefficient("gradient_coef", gradient_coef)
+        self.td_coef = _checks.coefficient("td_coef", td_coef)
         for p in getattr(model, "parameters", lambda: [])():
             p.requires_grad_(False)  # the theory is given, not learned here
 
     def value_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
-        """``β_TD`` TD3's critic loss plus the action-gradient term."""
-        loss, metadata = super().value_loss(tensordict)
+        """``β_TD`` TD3's critic loss plus the action-gradient term, on a checked batch."""
+        k = self.tensor_keys
+        _checks.transitions(self, tensordict, k, real_actions=True, flat=True)
+        with _checks.networks_on(self, tensordict, k.observation, k.action):
+            loss, metadata = super().value_loss(tensordict)
         if not isinstance(self.value_estimator, TD0Estimator):
             raise ValueError("MAGELoss's TD error is one-step: use TD3's TD0Estimator")
-        norm = self.action_gradient_norm(tensordict)  # [n, B]
+        with _checks.networks_on(self, tensordict, k.observation, k.action):
+            norm = self.action_gradient_norm(tensordict)  # [n, B]
         metadata["action_gradient_norm"] = norm.mean().detach()
         per_step = norm.sum(0)
         term = self._reduce_loss(per_step, tensordict=tensordict, weights=self._maybe_get_priority_weight(tensordict))
@@ -272,7 +304,7 @@ class MAGELoss(TD3Loss):
         # ∇_a δ_i = ∇_a [r̂ + γ (1 − term) V'(ŝ')] − ∂Q_i/∂a: the model's part is the same for every critic
         live = (~tensordict.get(("next", k.terminated)).bool()).reshape(-1, 1)
         with torch.enable_grad():
-            nxt, reward = self.model(obs, action)
+            nxt, reward = _checks.model_outputs(self, self.model, obs, action)
             bootstrap = reward + float(self.value_estimator.gamma) * live.to(reward.dtype) * _target_value(
                 self, tensordict, nxt
             )
@@ -283,6 +315,12 @@ class MAGELoss(TD3Loss):
         _, critic_slope = _critic_slopes(self, acted)  # [n, B, m], differentiable in the critics
         grad = through_model - critic_slope
         return grad.abs().sum(-1)
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """TD3's actor loss, on a checked batch."""
+        _checks.observations(self, tensordict, self.tensor_keys.observation)
+        with _checks.networks_on(self, tensordict, self.tensor_keys.observation):
+            return super().actor_loss(tensordict)
 
 
 def _critic_slopes(loss: TD3Loss, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

@@ -126,10 +126,13 @@ class ModelJacobianExplainer(_KeyedTransform):
                 f"reward), got {type(action_models).__name__}"
             )
         self.action_models = action_models
+        own = isinstance(action_models, ActionModels | StateActionModel)
         if angle_dims is None:
-            own = isinstance(action_models, ActionModels | StateActionModel)
             angle_dims = action_models.angle_dims if own else ()
-        self.angle_dims = tuple(int(i) for i in angle_dims)
+        # an own model's entries are known now; a generic model's when the first data comes
+        self.angle_dims = (
+            F.check_angle_dims(angle_dims, action_models.obs_dim) if own else tuple(int(i) for i in angle_dims)
+        )
         scale = torch.as_tensor(state_scale, dtype=torch.float32)
         self.reward_scale = float(reward_scale)
         self.max_prediction_error = float(max_prediction_error)
@@ -152,6 +155,7 @@ class ModelJacobianExplainer(_KeyedTransform):
 
     def explain(self, observation, action, next_observation, reward) -> dict[NestedKey, torch.Tensor]:
         """E1 and E2 for a batch ``[*B]`` of transitions; returns ``{out_key: tensor}``."""
+        self._check_angle_dims(observation)
         dtype = self._dtype(observation)
         observation, next_observation, reward = (x.to(dtype) for x in (observation, next_observation, reward))
         F._check_finite(observation=observation, next_observation=next_observation, reward=reward)
@@ -161,6 +165,11 @@ class ModelJacobianExplainer(_KeyedTransform):
             pred_obs, pred_rew, jac, rho = F.model_explanation(self.action_models, observation, action)
         accuracy = self._accuracy(pred_obs, pred_rew, next_observation, reward)
         return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
+
+    def _check_angle_dims(self, observation: torch.Tensor) -> None:
+        """``angle_dims`` must index the observation's entries (a generic model's are unknown until now)."""
+        if not isinstance(self.action_models, ActionModels | StateActionModel):  # those check their inputs
+            F.check_angle_dims(self.angle_dims, observation.shape[-1])
 
     def _accuracy(self, pred_obs, pred_rew, next_observation, reward) -> torch.Tensor:
         return F.one_step_accuracy(
@@ -242,6 +251,7 @@ class StateActionExplainer(ModelJacobianExplainer):
 
     def explain(self, observation, action, next_observation, reward) -> dict[NestedKey, torch.Tensor]:
         """E1 (with the action's slopes) and E2 for a batch ``[*B]``; returns ``{out_key: tensor}``."""
+        self._check_angle_dims(observation)
         dtype = self._dtype(observation)
         if not action.dtype.is_floating_point:
             raise ValueError(

@@ -139,7 +139,7 @@ def test_bad_input():
         est(trajectories().exclude(keys.MODEL_JACOBIAN))
     bad = trajectories()
     bad["next", "observation"][0, 2, 1] = float("inf")
-    with pytest.raises(ValueError, match="next observation has NaN or inf"):
+    with pytest.raises(ValueError, match=r"observation'?\)? has NaN or inf"):  # a view: s_{t+1} is s_t's too
         est(bad)
     wrong = trajectories()
     wrong[keys.MODEL_JACOBIAN] = torch.zeros(3, 6, 4, 3)

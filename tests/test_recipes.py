@@ -87,10 +87,12 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     counts, values = {}, []
     for chunk in RrdReader(str(rrd)).stream().to_chunks():
         counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
-        if chunk.entity_path.startswith("/explanation/"):
-            values += [v for row in chunk.to_record_batch().column("Scalars:scalars").to_pylist() for v in row]
+        batch = chunk.to_record_batch()
+        if chunk.entity_path.startswith("/explanation/") and "Scalars:scalars" in batch.schema.names:
+            values += [v for row in batch.column("Scalars:scalars").to_pylist() for v in row]
     for name in ("accuracy", "slope_weight", "value_target", "q_value"):
         assert counts[f"/explanation/{name}"] == steps + 1  # one per step of every episode, and its style
+    assert len(values) == 4 * steps  # the style chunk holds no scalars
     for path in ("/episode/observed", "/episode/predicted", "/episode/slope"):
         assert counts[path] == 6
     assert counts["/metrics/success_rate"] == 4

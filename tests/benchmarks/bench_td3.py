@@ -30,6 +30,7 @@ from torchrl.envs import Compose
 from torchrl.objectives import TD3Loss
 
 from ebnn_rl import AccuracyWeighting, EBNNTD3Loss, StateActionExplainer, StateActionModel
+from ebnn_rl.functional import value_checks
 from envs.navigation import ANGLE_DIMS
 from envs.transitions import collect_continuous_transitions
 from recipes.td3_ebnn import make_env, make_td3_agent
@@ -94,6 +95,14 @@ def main() -> None:
                 steps[name, variant] = step
             except Exception as error:  # a variant that cannot run is reported, not timed
                 failed[name, variant] = f"{type(error).__name__}: {str(error).splitlines()[0][:120]}"
+    if ("EBNN-TD3", "vmap") in steps:  # the loss's boundary value checks (NaN, ranges) switched off
+        checked = steps["EBNN-TD3", "vmap"]
+
+        def unchecked(step=checked):
+            with value_checks("never"):
+                step()
+
+        steps["EBNN-TD3", "vmap, no value checks"] = unchecked
     times = {key: [] for key in steps}
     for _ in range(5):  # interleaved rounds: a loaded machine slows all alike
         for key, step in steps.items():
@@ -110,6 +119,10 @@ def main() -> None:
             f"{name} {t[name, variant] / t[name, 'vmap']:.2f}x" for name in ("TD3", "EBNN-TD3") if (name, variant) in t
         ]
         print(f"  {variant} / vmap: " + ", ".join(ratios))
+    if ("EBNN-TD3", "vmap, no value checks") in t:
+        off, on = t["EBNN-TD3", "vmap, no value checks"], t["EBNN-TD3", "vmap"]
+        print(f"  EBNN-TD3 vmap with value checks off (value_checks('never')): {1e3 * off:.2f} ms; the checks' share "
+              f"{(on - off) / on:.0%}")
     for key, why in failed.items():
         print(f"  {key[0]} {key[1]} could not run: {why}")
     print(f"  explanation on write: {1e3 * per_step:.3f} ms per stored step ({data.numel()} steps)")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import re
 import subprocess
 import sys
@@ -32,7 +33,8 @@ def run(script: str) -> Path:
     """Runs ``tests/benchmarks/<script>.py`` and writes its output, headed by the command and date."""
     command = [sys.executable, str(HERE / f"{script}.py"), *ARGS.get(script, [])]
     print(f"running {script} ...", flush=True)
-    out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, check=False)
+    env = {**os.environ, "RL_LOGGING_LEVEL": "WARNING"}  # TorchRL's INFO lines are not the benchmark's output
+    out = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, check=False, env=env)
     if out.returncode != 0:
         raise RuntimeError(f"{script} failed:\n{out.stderr[-3000:]}")
     shown = " ".join(["python", f"tests/benchmarks/{script}.py", *ARGS.get(script, [])])
