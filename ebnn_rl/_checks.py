@@ -116,8 +116,10 @@ def model_outputs(owner: object, model, observation: torch.Tensor, action: torch
 def networks_on(owner: object, tensordict: TensorDictBase, *keys: NestedKey):
     """Runs a loss's networks; a shape error inside them is re-raised naming the keys' shapes
     (torch says only ``mat1 and mat2 shapes cannot be multiplied``)."""
+
     def what() -> str:  # built only on failure: the hot path pays nothing for the message
-        shapes = [f"{key!r} {tuple(tensordict.get(key).shape)}" for key in keys if tensordict.get(key, None) is not None]
+        present = [key for key in keys if tensordict.get(key, None) is not None]
+        shapes = [f"{key!r} {tuple(tensordict.get(key).shape)}" for key in present]
         return f"{type(owner).__name__}'s networks, on {', '.join(shapes)}"
 
     with _named_failure(what):

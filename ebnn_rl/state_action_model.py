@@ -187,4 +187,3 @@ class StateActionModel(nn.Module):
         _check_finite_weights(path, model)
         model.metadata = dict(payload.get("metadata", {}))
         return model
-

@@ -147,9 +147,15 @@ DATA_EDITS = {  # what a bad batch looks like -> (edit, error, pattern)
     "priority_weight inf": (lambda td: td.set("priority_weight", inf_at(torch.ones(B))), ValueError, "priority_weight"),
     "priority_weight negative": (lambda td: td.set("priority_weight", -torch.ones(B)), ValueError, "priority_weight"),
     "priority_weight one negative": (
-        lambda td: td.set("priority_weight", torch.tensor([-5.0] + [1.0] * (B - 1))), ValueError, "priority_weight"),
+        lambda td: td.set("priority_weight", torch.tensor([-5.0] + [1.0] * (B - 1))),
+        ValueError,
+        "priority_weight",
+    ),
     "priority_weight wrong size": (
-        lambda td: td.set("priority_weight", torch.ones(B, 3)), ValueError, "priority_weight"),
+        lambda td: td.set("priority_weight", torch.ones(B, 3)),
+        ValueError,
+        "priority_weight",
+    ),
     "no (next, terminated)": (lambda td: td.del_(("next", "terminated")), KeyError, "terminated"),
     "no (next, done)": (lambda td: td.del_(("next", "done")), KeyError, "done"),
     "no (next, reward)": (lambda td: td.del_(("next", "reward")), KeyError, "reward"),
@@ -158,7 +164,10 @@ DATA_EDITS = {  # what a bad batch looks like -> (edit, error, pattern)
     "integer action": (lambda td: td.set("action", td.get("action").long()), ValueError, "action"),
     "action of the wrong size": (lambda td: td.set("action", torch.zeros(B, M + 1)), ValueError, "action"),
     "observation of the wrong size": (
-        lambda td: td.set("observation", torch.zeros(B, D + 1)), ValueError, "observation"),
+        lambda td: td.set("observation", torch.zeros(B, D + 1)),
+        ValueError,
+        "observation",
+    ),
     "reward [B, 2]": (lambda td: td.set(("next", "reward"), torch.zeros(B, 2)), ValueError, "reward"),
 }
 SLOPE_EDITS = {  # explanations gone wrong, for the losses that read them
@@ -170,11 +179,20 @@ SLOPE_EDITS = {  # explanations gone wrong, for the losses that read them
     "negative slope_weight": (setter(keys.SLOPE_WEIGHT, lambda w: -w - 0.1), ValueError, "slope_weight"),
     "slope_weight above 1": (setter(keys.SLOPE_WEIGHT, lambda w: w + 1.5), ValueError, "slope_weight"),
     "model_jacobian [B, d, d+1]": (
-        lambda td: td.set(keys.MODEL_JACOBIAN, torch.zeros(B, D, D + 1)), ValueError, "model_jacobian"),
+        lambda td: td.set(keys.MODEL_JACOBIAN, torch.zeros(B, D, D + 1)),
+        ValueError,
+        "model_jacobian",
+    ),
     "model_action_jacobian [B, d, m+1]": (
-        lambda td: td.set(keys.MODEL_ACTION_JACOBIAN, torch.zeros(B, D, M + 1)), ValueError, "model_action_jacobian"),
+        lambda td: td.set(keys.MODEL_ACTION_JACOBIAN, torch.zeros(B, D, M + 1)),
+        ValueError,
+        "model_action_jacobian",
+    ),
     "reward_action_gradient [B, m+1]": (
-        lambda td: td.set(keys.REWARD_ACTION_GRADIENT, torch.zeros(B, M + 1)), ValueError, "reward_action_grad"),
+        lambda td: td.set(keys.REWARD_ACTION_GRADIENT, torch.zeros(B, M + 1)),
+        ValueError,
+        "reward_action_grad",
+    ),
     "slope_weight [B, 2]": (lambda td: td.set(keys.SLOPE_WEIGHT, torch.ones(B, 2)), ValueError, "slope_weight"),
     "no slope_weight": (lambda td: td.del_(keys.SLOPE_WEIGHT), KeyError, "slope_weight"),
     "no model_jacobian": (lambda td: td.del_(keys.MODEL_JACOBIAN), KeyError, "model_jacobian"),
@@ -202,6 +220,7 @@ def _continuous_cases() -> None:
                 add(f"{name}({coef}={label})", lambda make=make, c=coef, v=value: make(**{c: v}),
                     (ValueError, TypeError), coef)  # fmt: skip
         if name in SLOPES:
+
             def td1(make=make):
                 loss = make()
                 loss.make_value_estimator(ValueEstimators.TD1)
@@ -281,23 +300,39 @@ def _ebnn_loss_cases() -> None:
         "NaN model_jacobian": (setter(keys.MODEL_JACOBIAN, nan_at), ValueError, "model_jacobian"),
         "NaN slope_weight": (setter(keys.SLOPE_WEIGHT, nan_at), ValueError, "slope_weight"),
         "negative slope_weight": (setter(keys.SLOPE_WEIGHT, lambda w: w - 2), ValueError, "slope_weight"),
-        "priority_weight all zero": (lambda td: td.set("priority_weight", torch.zeros(T)), ValueError,
-                                     "priority_weight"),
-        "priority_weight NaN": (lambda td: td.set("priority_weight", nan_at(torch.ones(T))), ValueError,
-                                "priority_weight"),
-        "priority_weight negative": (lambda td: td.set("priority_weight", -torch.ones(T)), ValueError,
-                                     "priority_weight"),
-        "priority_weight wrong size": (lambda td: td.set("priority_weight", torch.ones(T, 2)), ValueError,
-                                       "priority_weight"),
+        "priority_weight all zero": (
+            lambda td: td.set("priority_weight", torch.zeros(T)),
+            ValueError,
+            "priority_weight",
+        ),
+        "priority_weight NaN": (
+            lambda td: td.set("priority_weight", nan_at(torch.ones(T))),
+            ValueError,
+            "priority_weight",
+        ),
+        "priority_weight negative": (
+            lambda td: td.set("priority_weight", -torch.ones(T)),
+            ValueError,
+            "priority_weight",
+        ),
+        "priority_weight wrong size": (
+            lambda td: td.set("priority_weight", torch.ones(T, 2)),
+            ValueError,
+            "priority_weight",
+        ),
         "action index 7 of 5": (lambda td: td.set("action", torch.full((T,), 7)), ValueError, "action"),
         "one-hot of 3": (lambda td: td.set("action", torch.zeros(T, 3)), ValueError, "one-hot"),
         "no slope_weight": (lambda td: td.del_(keys.SLOPE_WEIGHT), KeyError, "slope_weight"),
         "no action": (lambda td: td.del_("action"), KeyError, "action"),
         "no (next, terminated)": (lambda td: td.del_(("next", "terminated")), KeyError, "terminated"),
-        "model_jacobian [T, d, d+1]": (lambda td: td.set(keys.MODEL_JACOBIAN, torch.zeros(T, 4, 5)), ValueError,
-                                       "model_jacobian"),
+        "model_jacobian [T, d, d+1]": (
+            lambda td: td.set(keys.MODEL_JACOBIAN, torch.zeros(T, 4, 5)),
+            ValueError,
+            "model_jacobian",
+        ),
     }
     for what, (edit, error, match) in edits.items():
+
         def call(edit=edit):
             td = episode()
             edit(td)
@@ -311,10 +346,18 @@ def _ebnn_loss_cases() -> None:
     for arg, value in [("weighting", "lob*"), ("reduction", "avg"), ("input_gradient", "numeric"),
                        ("action_space", "binary")]:  # fmt: skip
         add(f"EBNNLoss({arg}={value!r})", lambda a=arg, v=value: discrete_loss(**{a: v}), ValueError, arg)
-    add("EBNNLoss: TDLambda estimator lmbda=-1",
-        lambda: discrete_loss().make_value_estimator(ValueEstimators.TDLambda, lmbda=-1.0), ValueError, "lmbda")
-    add("EBNNLoss: TD0 estimator gamma=1.5",
-        lambda: discrete_loss().make_value_estimator(ValueEstimators.TD0, gamma=1.5), ValueError, "gamma")
+    add(
+        "EBNNLoss: TDLambda estimator lmbda=-1",
+        lambda: discrete_loss().make_value_estimator(ValueEstimators.TDLambda, lmbda=-1.0),
+        ValueError,
+        "lmbda",
+    )
+    add(
+        "EBNNLoss: TD0 estimator gamma=1.5",
+        lambda: discrete_loss().make_value_estimator(ValueEstimators.TD0, gamma=1.5),
+        ValueError,
+        "gamma",
+    )
     add("EBNNLoss: TD1 with a lmbda", lambda: discrete_loss().make_value_estimator(ValueEstimators.TD1, lmbda=0.5),
         ValueError, "lmbda")  # fmt: skip
     add("EBNNLoss: GAE estimator", lambda: discrete_loss().make_value_estimator(ValueEstimators.GAE),
@@ -332,8 +375,12 @@ def _estimator_cases() -> None:
     ]:  # fmt: skip
         add(f"TDLambdaSlopeEstimator({label})", lambda kw=kw: TDLambdaSlopeEstimator(value_network=net, **kw),
             ValueError, match)  # fmt: skip
-    add("TDLambdaSlopeEstimator(value_network=None)",
-        lambda: TDLambdaSlopeEstimator(gamma=0.9, lmbda=0.5, value_network=None), TypeError, "value_network")
+    add(
+        "TDLambdaSlopeEstimator(value_network=None)",
+        lambda: TDLambdaSlopeEstimator(gamma=0.9, lmbda=0.5, value_network=None),
+        TypeError,
+        "value_network",
+    )
     estimator = TDLambdaSlopeEstimator(gamma=0.9, lmbda=0.5, value_network=TensorDictModule(
         net, ["observation"], ["action_value"]))  # fmt: skip
     for what, edit, error, match in [
@@ -344,6 +391,7 @@ def _estimator_cases() -> None:
          "model_jacobian"),
         ("done [T, 2]", lambda td: td.set(("next", "done"), torch.zeros(6, 2, dtype=torch.bool)), ValueError, "done"),
     ]:  # fmt: skip
+
         def call(edit=edit):
             td = episode()
             edit(td)
@@ -533,8 +581,12 @@ def _explainer_cases() -> None:
         add(f"StateActionExplainer({label})", lambda kw=kw: StateActionExplainer(world, **kw), ValueError, match)
     add("StateActionExplainer(model=3)", lambda: StateActionExplainer(3, max_prediction_error=1.0), TypeError,
         "action_models")  # fmt: skip
-    add("StateActionExplainer(ActionModels)",
-        lambda: StateActionExplainer(ActionModels(D, 5, 4), max_prediction_error=1.0), TypeError, "ActionModels")
+    add(
+        "StateActionExplainer(ActionModels)",
+        lambda: StateActionExplainer(ActionModels(D, 5, 4), max_prediction_error=1.0),
+        TypeError,
+        "ActionModels",
+    )
 
     def explain(edit=None, model=world, **kw):
         def call():
@@ -618,10 +670,18 @@ def _trust_cases() -> None:
         add(f"TheoryTrust({label})", lambda kw=kw: trust(**kw), ValueError, match)
     add("TheoryTrust.fit: [2, T/2]", lambda: trust().fit(data().reshape(2, 3)), ValueError, "flat")
     add("TheoryTrust.fit: unexplained", lambda: trust().fit(episode()), KeyError, "predicted_observation")
-    add("TheoryTrust.fit: NaN observation",
-        lambda: trust().fit(data().set("observation", nan_at(data().get("observation")))), ValueError, "observation")
-    add("TheoryTrust.fit: terminal factor without (next, terminated)",
-        lambda: trust(terminal_max_error=1.0).fit(data().exclude(("next", "terminated"))), KeyError, "terminated")
+    add(
+        "TheoryTrust.fit: NaN observation",
+        lambda: trust().fit(data().set("observation", nan_at(data().get("observation")))),
+        ValueError,
+        "observation",
+    )
+    add(
+        "TheoryTrust.fit: terminal factor without (next, terminated)",
+        lambda: trust(terminal_max_error=1.0).fit(data().exclude(("next", "terminated"))),
+        KeyError,
+        "terminated",
+    )
     fitted = trust().fit(data())
     add("TheoryTrust(observation of 5 entries, fitted on 4)", lambda: fitted(torch.zeros(2, 5)), ValueError,
         "observation")  # fmt: skip

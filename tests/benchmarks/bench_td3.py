@@ -121,8 +121,10 @@ def main() -> None:
         print(f"  {variant} / vmap: " + ", ".join(ratios))
     if ("EBNN-TD3", "vmap, no value checks") in t:
         off, on = t["EBNN-TD3", "vmap, no value checks"], t["EBNN-TD3", "vmap"]
-        print(f"  EBNN-TD3 vmap with value checks off (value_checks('never')): {1e3 * off:.2f} ms; the checks' share "
-              f"{(on - off) / on:.0%}")
+        print(
+            f"  EBNN-TD3 vmap with value checks off (value_checks('never')): {1e3 * off:.2f} ms; the checks' share "
+            f"{(on - off) / on:.0%}"
+        )
     for key, why in failed.items():
         print(f"  {key[0]} {key[1]} could not run: {why}")
     print(f"  explanation on write: {1e3 * per_step:.3f} ms per stored step ({data.numel()} steps)")
