@@ -331,6 +331,7 @@ class ActionModels(nn.Module):
         seed: int = 0,
         progress: bool = False,
         warm_start: bool = False,
+        desc: str = "fit",
     ) -> ActionModels:
         """Supervised regression on ``transitions`` (keys ``observation``, ``action``,
         ``("next", "observation")``, ``("next", "reward")``), Adam with a cosine schedule for a
@@ -341,7 +342,8 @@ class ActionModels(nn.Module):
         and seed, same weights. ``warm_start`` continues from the current function (a refit on
         more data, :class:`~ebnn_rl.refinement.TheoryRefinement`): the normalisation is reset from
         ``transitions`` by :meth:`renormalise`, which keeps every prediction; otherwise the
-        weights are drawn afresh and the normalisation set from ``transitions``.
+        weights are drawn afresh and the normalisation set from ``transitions``. ``progress``
+        shows a bar over the steps, labelled ``desc``.
         """
         _check_budget(steps=steps, batch_size=batch_size, lr=lr)
         prior = torch.as_tensor(prior, dtype=torch.float32)
@@ -371,7 +373,7 @@ class ActionModels(nn.Module):
             )
             return self.loss(obs[batch], index[batch], nxt[batch], rew[batch]) + self._penalty(penalty)
 
-        adam_cosine(self.parameters(), step_loss, steps=steps, lr=lr, progress=progress)
+        adam_cosine(self.parameters(), step_loss, steps=steps, lr=lr, progress=progress, desc=desc)
         self.metadata["examples_per_action"] = min(len(g) for g in groups)
         return self
 
@@ -501,12 +503,13 @@ def _unpack(transitions: TensorDictBase, obs_dim: int, like: torch.Tensor):
     return obs, act, nxt, rew
 
 
-def adam_cosine(parameters, step_loss, *, steps: int, lr: float, progress: bool = False) -> None:
+def adam_cosine(parameters, step_loss, *, steps: int, lr: float, progress: bool = False, desc: str = "fit") -> None:
     """The theories' fixed training budget: ``steps`` Adam steps on ``step_loss()`` (a fresh
-    minibatch's loss each call) under a cosine schedule from ``lr``, with a progress bar."""
+    minibatch's loss each call) under a cosine schedule from ``lr``, with a progress bar
+    labelled ``desc``."""
     opt = torch.optim.Adam(parameters, lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
-    bar = _progress(steps, progress)
+    bar = _progress(steps, progress, desc)
     for _ in range(steps):
         loss = step_loss()
         opt.zero_grad(set_to_none=True)
@@ -517,26 +520,29 @@ def adam_cosine(parameters, step_loss, *, steps: int, lr: float, progress: bool 
     bar.close()
 
 
-def _progress(total: int, enabled: bool):
+def _progress(total: int, enabled: bool, desc: str = "fit"):
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, disable=not enabled, desc="fit", leave=False)
+    return tqdm(total=total, disable=not enabled, desc=desc, leave=False)
 
 
 def fit_action_models(
     transitions: TensorDictBase, num_actions: int, hidden, prior, *, steps: int, batch_size: int, lr: float,
-    seed: int, angle_dims=(),
+    seed: int, angle_dims=(), progress: bool = False, desc: str = "fit",
 ) -> ActionModels:  # fmt: skip
     """A fresh :class:`ActionModels` of ``hidden`` units fitted on ``transitions`` (one-hot
-    ``action [N, num_actions]``) under the weight ``prior`` (:meth:`ActionModels.fit`)."""
+    ``action [N, num_actions]``) under the weight ``prior`` (:meth:`ActionModels.fit`; ``progress``
+    a bar labelled ``desc``)."""
     obs_dim = transitions["observation"].shape[-1]
     models = ActionModels(obs_dim, num_actions, hidden, angle_dims=angle_dims)
-    return models.fit(transitions, steps=steps, batch_size=batch_size, lr=lr, prior=prior, seed=seed)
+    return models.fit(
+        transitions, steps=steps, batch_size=batch_size, lr=lr, prior=prior, seed=seed, progress=progress, desc=desc
+    )
 
 
 def select_prior(
     transitions: TensorDictBase, priors, *, folds: int, steps: int, batch_size: int, hidden, lr: float, seed: int,
-    angle_dims=(),
+    angle_dims=(), progress: bool = False,
 ) -> tuple[float, dict[str, float]]:  # fmt: skip
     """The weight prior of one theory, chosen from ``priors`` by K-fold cross-validation on its
     own training ``transitions`` [N] (one-hot ``action [N, A]``, laid out a start at a time: rows
@@ -549,7 +555,7 @@ def select_prior(
     data support. All ``priors x K x A`` fits are one stacked :class:`ActionModels` (a
     "virtual action" each), trained for ``steps`` steps of ``batch_size`` each.
 
-    Returns ``(prior, {prior: validation loss})``.
+    ``progress`` shows a bar over the selection's steps. Returns ``(prior, {prior: validation loss})``.
     """
     priors = [float(p) for p in priors]
     if not priors:
@@ -578,7 +584,7 @@ def select_prior(
     per_virtual = torch.tensor(priors).repeat_interleave(folds * num_actions)
     models = fit_action_models(
         train, n_virtual, hidden, per_virtual, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
-        angle_dims=angle_dims,
+        angle_dims=angle_dims, progress=progress, desc=f"prior by {folds}-fold cross-validation",
     )  # fmt: skip
     which = valid["action"].argmax(-1) // (folds * num_actions)
     scale = _output_scale(models, transitions)

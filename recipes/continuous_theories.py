@@ -49,6 +49,7 @@ def load_theory(
     path = theory_path(theory_dir, task, size, hidden, steps, prior, frame_skip)
     if path.exists():
         return StateActionModel.load(path)
+    print(f"training the {task} theory of {size} transitions (once; cached at {path})", flush=True)
     start = time.perf_counter()
     model = StateActionModel(4, 2, [int(h) for h in hidden], angle_dims=ANGLE_DIMS if task == "navigation" else ())
     data = collect_continuous_transitions(int(size), task=task, frame_skip=frame_skip)

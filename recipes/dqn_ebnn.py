@@ -48,6 +48,7 @@ from envs import make_env as make_navigation_env
 from envs import navigation, test_starts
 from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
 from recipes.run.checks import check_dqn_config
+from recipes.run.threads import use_threads
 from recipes.theories import load_theory
 
 # ====================================================================
@@ -115,6 +116,7 @@ def make_replay_buffer(cfg: DictConfig):
 @hydra.main(config_path="config", config_name="dqn_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
     check_dqn_config(cfg)  # the whole config, before anything is built or written
+    use_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device) if cfg.device else torch.device("cpu")
     task = OmegaConf.to_container(cfg.task)

@@ -3,6 +3,7 @@
 python recipes/pretrain_theories.py results_dir=outputs/fig3c     # all nine, reused if present
 python recipes/pretrain_theories.py overwrite=true                # replace recipes/results/fig3c.*
 python recipes/pretrain_theories.py retrain=true results_dir=...  # retrain the theories too
+python recipes/pretrain_theories.py ship=true overwrite=true      # and ship them with the package
 
 A results_dir that holds a Fig. 3c already is refused without overwrite=true (a run with a few
 sizes would replace the nine-row table with its own).
@@ -17,7 +18,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from recipes.outputs import refuse_overwrite
-from recipes.theories import train_theories, write_fig3c
+from recipes.theories import ship_theories, train_theories, write_fig3c
 
 
 @hydra.main(config_path="config", config_name="pretrain_theories", version_base="1.3")
@@ -34,6 +35,8 @@ def main(cfg: DictConfig) -> None:
             f"{row['jacobian_deviation']:10.3g} {row['reward_gradient_norm']:10.3g}"
         )
     print(f"theories in {rows[0]['path'].rsplit('/', 1)[0]}; wrote {csv_path} and {png_path}")
+    if cfg.ship:
+        print(f"shipped with the package: {ship_theories(rows)[0].parent}")
     print(f"wall time {time.perf_counter() - start:.1f} s")
 
 

@@ -41,6 +41,7 @@ from envs import make_env as make_navigation_env
 from envs import test_starts, validation_starts
 from recipes import continuous_theories
 from recipes.run.checks import check_td3_config
+from recipes.run.threads import use_threads
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -282,6 +283,7 @@ def truncate_logs(log_dir: Path, frames: int) -> None:
 @hydra.main(config_path="config/td3", config_name="td3_ebnn", version_base="1.3")
 def main(cfg: DictConfig):
     check_td3_config(cfg)  # the whole config, before anything is built or written
+    use_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     if cfg.env.name == "navigation":
         eval_starts(cfg)  # a bad logger.eval_starts fails here, not at the first evaluation

@@ -697,7 +697,8 @@ CONFIG = ROOT / "recipes" / "config"
 
 # every numeric setting's range, as the checker states it: key -> (kind, low, high)
 TD3_SETTINGS = {
-    "seed": ("int", 0, None), "env.frame_skip": ("int", 1, None), "collector.total_frames": ("int", 1, None),
+    "seed": ("int", 0, None), "threads": ("int", 1, None),
+    "env.frame_skip": ("int", 1, None), "collector.total_frames": ("int", 1, None),
     "collector.init_random_frames": ("int", 0, None), "collector.frames_per_batch": ("int", 1, None),
     "replay_buffer.size": ("int", 1, None), "optim.utd_ratio": ("open", 0, None), "optim.gamma": ("num", 0, 1),
     "optim.lr": ("open", 0, None), "optim.weight_decay": ("num", 0, None), "optim.batch_size": ("int", 1, None),
@@ -711,7 +712,7 @@ TD3_SETTINGS = {
     "dyna.real_fraction": ("open", 0, 1), "mage.gradient_coef": ("num", 0, None), "mage.td_coef": ("num", 0, None),
 }  # fmt: skip
 DQN_SETTINGS = {
-    "seed": ("int", 0, None), "collector.total_frames": ("int", 1, None),
+    "seed": ("int", 0, None), "threads": ("int", 1, None), "collector.total_frames": ("int", 1, None),
     "collector.frames_per_batch": ("int", 1, None), "collector.eps_start": ("num", 0, 1),
     "collector.eps_end": ("num", 0, 1), "collector.annealing_frames": ("int", 1, None),
     "collector.init_random_frames": ("int", 0, None), "collector.num_envs": ("int", 1, None),

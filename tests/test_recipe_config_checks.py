@@ -108,6 +108,32 @@ def test_a_bad_dqn_setting_is_refused_naming_its_key(override, message):
     assert message in str(error.value)
 
 
+@pytest.mark.parametrize("value, shown", [("0", "0"), ("1.5", "1.5"), ("two", "'two'"), ("true", "True")])
+def test_every_recipe_refuses_bad_threads(value, shown):
+    from recipes.run.checks import check_config
+
+    with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+        train = compose("train", overrides=[f"threads={value}", "run_dir=."])
+    for check, cfg in ((check_config, train), (check_td3_config, td3(f"threads={value}")),
+                       (check_dqn_config, dqn(f"threads={value}"))):  # fmt: skip
+        with pytest.raises(ValueError) as error:
+            check(cfg)
+        assert f"threads must be an integer >= 1, got {shown}" in str(error.value)
+
+
+def test_threads_null_keeps_torchs_own_and_an_integer_sets_it():
+    import torch
+
+    from recipes.run.threads import use_threads
+
+    before = torch.get_num_threads()
+    try:
+        assert use_threads(None) == before
+        assert use_threads(1) == 1 == torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_the_checkers_activation_names_are_the_recipes():
     from recipes.td3_ebnn import ACTIVATIONS
 

@@ -54,7 +54,8 @@ def without_wall_time(rows):
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory, theory_dir):
     run_dir = tmp_path_factory.mktemp("local") / "run"
-    train(run_dir, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
+    out = train(run_dir, theory_dir, "episodes=6", "evaluation.eval_every=2", "evaluation.test_starts=20")
+    (run_dir.parent / "stdout.txt").write_text(out.stdout)
     return run_dir
 
 
@@ -99,7 +100,9 @@ def test_smoke_run_local_quadratic_writes_metrics_and_a_recording(local_run):
     assert np.isfinite(values).all()
     timing = json.loads((local_run / "timing.json").read_text())  # the study's profile sums these
     phases = ("collect", "explain", "replay", "evaluate")
-    assert set(timing) == {*phases, "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
+    assert set(timing) == {*phases, "setup", "run"} and 0 < sum(timing[p] for p in phases) <= timing["run"]
+    last = (local_run.parent / "stdout.txt").read_text().splitlines()[-1]  # the run's last line: where its time went
+    assert timing["setup"] > 0 and last.startswith(f"time: setup {timing['setup']:.1f} s") and "evaluation" in last
 
 
 def test_the_study_steps_load_no_torch_until_a_job_runs():
@@ -173,6 +176,8 @@ def test_killed_and_resumed_run_equals_an_uninterrupted_one(tmp_path, theory_dir
     proc.wait()
     checkpoint = torch.load(killed / "checkpoint.pt", weights_only=False)  # whole, however the kill fell
     assert checkpoint["episode"] < 40, "the run finished before it could be killed"
+    refused = train(killed, theory_dir, *args, "resume=true", "threads=2", check=False)  # other threads round apart
+    assert refused.returncode != 0 and "threads" in refused.stderr
     out = train(killed, theory_dir, *args, "resume=true")
     # the resumed process starts where the checkpoint left off, not from episode 0
     assert f"resuming from episode {checkpoint['episode']} " in out.stdout
@@ -386,6 +391,7 @@ def test_torchrl_td3_recipe_runs_with_ebnn_swapped_in(tmp_path, overrides, name)
     assert len(score.read_text().splitlines()) == 2  # at 200 and 400 frames
     if name.split("-")[0] in ("EBNN", "Dyna", "MAGE"):
         assert len(list((tmp_path / "theories").glob("*.pt"))) == 1  # trained once, kept for the next run
+        assert "theory of 64 transitions (once; cached at" in out.stdout  # the first run says why it waits
     if "EBNN" in name:
         assert list(tmp_path.glob("*/scalars/train/slope_error.csv")), "the slope term ran"
 

@@ -12,6 +12,7 @@ defaults:
   - _self_
 device: null
 seed: 0
+threads: 1                    # torch's CPU threads; null: torch's own (tests/benchmarks/bench_threads.py)
 
 # collector
 collector:

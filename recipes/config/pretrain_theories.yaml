@@ -5,7 +5,8 @@ defaults:
   - theory: default
   - _self_
 overwrite: false     # replace the Fig. 3c (fig3c.csv/.png) in results_dir; refused without it
-retrain: false       # retrain theories that already exist in theory.dir
+retrain: false       # retrain theories that already exist in theory.dir (or ship with the package)
+ship: false          # copy them into recipes/shipped_theories/<hash>/ (what a fresh machine loads)
 results_dir: recipes/results
 progress: true
 hydra:

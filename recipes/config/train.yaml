@@ -17,6 +17,7 @@ defaults:
   - refinement: none        # none | online: the theory refined from the control episodes (lifelong EBNN)
   - _self_
 seed: 0
+threads: 1                  # torch's CPU threads; null: torch's own (tests/benchmarks/bench_threads.py)
 episodes: 60                # training episodes
 weighting: lob              # lob | uniform | none (none: purely inductive, identical otherwise)
 theory_size: 8192           # examples per action of the domain theory (one of theory.sizes)

@@ -66,6 +66,29 @@ class _Checker:
             self.fail(key, f"a list of {size} positive numbers", value)
 
 
+def _check_threads(c: _Checker) -> None:
+    if c.get("threads") is not None:
+        c.integer("threads", 1)
+
+
+def check_sweep_dir() -> None:
+    """A Ray sweep's directory is absolute: each job resolves ``hydra.sweep.dir`` in its Ray
+    worker's own folder, so a relative one would scatter the runs over the workers' folders
+    (and none where the study's report looks). Nothing to check outside a Hydra sweep."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if not HydraConfig.initialized() or HydraConfig.get().mode != RunMode.MULTIRUN:
+        return
+    hydra_cfg = HydraConfig.get()
+    launcher = str(OmegaConf.select(hydra_cfg, "launcher._target_", default=""))
+    if "ray_launcher" in launcher and not Path(hydra_cfg.sweep.dir).is_absolute():
+        raise ValueError(
+            f"hydra.sweep.dir must be an absolute path on storage every node shares under the Ray launcher, "
+            f"got {hydra_cfg.sweep.dir!r}: each job would resolve it in its worker's own folder"
+        )
+
+
 def _range(kind: str, low, high, open_low: bool = False) -> str:
     if low is not None and high is not None:
         return f"{kind} in {'(' if open_low else '['}{low}, {high}]"
@@ -78,6 +101,7 @@ def check_config(cfg: DictConfig) -> None:
     """Fails fast, before any training or writing, on a config that cannot run correctly."""
     c = _Checker(cfg)
     c.integer("seed", 0)
+    _check_threads(c)
     episodes = c.integer("episodes", 1)
     c.integer("theory_size", 1)
     c.choice("weighting", WEIGHTINGS)
@@ -240,6 +264,7 @@ def check_td3_config(cfg: DictConfig) -> None:
     Every problem at once, each naming its key, what is allowed and what was given."""
     c = _Checker(cfg)
     c.integer("seed", 0)
+    _check_threads(c)
     c.boolean("progress")
     c.choice("env.name", TD3_TASKS)
     c.integer("env.frame_skip", 1)
@@ -304,6 +329,7 @@ def check_dqn_config(cfg: DictConfig) -> None:
     """``recipes/dqn_ebnn.py``'s whole config, checked as :func:`check_td3_config` checks TD3's."""
     c = _Checker(cfg)
     c.integer("seed", 0)
+    _check_threads(c)
     if c.get("device") is not None and not isinstance(c.get("device"), str):
         c.fail("device", "null or a torch device name", c.get("device"))
     total = c.integer("collector.total_frames", 1)

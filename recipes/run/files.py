@@ -22,7 +22,8 @@ THEORY_FIELDS = ("theory_state_error", "theory_reward_error")  # with refinement
 CHECKPOINT = "checkpoint.pt"
 PREVIOUS = "checkpoint.prev.pt"
 # Settings a resume may change: they do not change what the run computes. `episodes` may grow
-# (continuing a run for longer gives the longer run's numbers).
+# (continuing a run for longer gives the longer run's numbers). Not `threads`: torch's reductions
+# split over other threads round apart (a refined theory's run drifts from the second thread on).
 RESUMABLE_CHANGES = ("run_dir", "resume", "progress", "episodes", "checkpoint_every", "logging.", "learner.cache_size")
 
 
@@ -36,10 +37,27 @@ def write_metrics(rows: list[dict], path: Path) -> None:
 
 
 def write_timing(seconds: dict, path: Path) -> None:
-    """``timing.json``: the run's seconds per phase (collect, explain, replay, evaluate) and in
-    all (``run``), summed over every session of a resumed run; the study's profile adds them up."""
+    """``timing.json``: the run's seconds per phase (collect, explain, replay, evaluate, and
+    ``setup``, the parts built before the first episode, outside the rest) and in all (``run``,
+    from the first episode on), summed over every session of a resumed run; the study's profile
+    adds them up."""
     with atomic_write(path) as f:
         json.dump({k: round(v, 3) for k, v in sorted(seconds.items())}, f, indent=1)
+
+
+PHASE_NAMES = {"evaluate": "evaluation", "replay": "replay", "collect": "collection", "explain": "explanation",
+               "imagine": "imagination", "trust": "trust"}  # fmt: skip
+
+
+def time_line(seconds: dict) -> str:
+    """Where a run's time went, the line a run ends with: its setup, then its ``run`` seconds
+    split by phase (largest first) and the rest."""
+    run = seconds["run"]
+    phases = sorted(((v, PHASE_NAMES.get(k, k)) for k, v in seconds.items() if k not in ("run", "setup")), reverse=True)
+    other = run - sum(v for v, _ in phases)
+    parts = [f"{name} {v:.1f} s ({v / run:.0%})" for v, name in phases] + [f"other {other:.1f} s ({other / run:.0%})"]
+    setup = seconds.get("setup", 0.0)
+    return f"time: setup {setup:.1f} s (env, theory, learner), then {run:.1f} s: " + ", ".join(parts)
 
 
 def resolved_config(cfg: DictConfig) -> dict:

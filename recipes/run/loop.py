@@ -13,18 +13,23 @@ from tqdm.auto import tqdm
 
 from recipes.run import files as F
 from recipes.run.build import Components, build
-from recipes.run.checks import check_config
+from recipes.run.checks import check_config, check_sweep_dir
 from recipes.run.episode import fit_trust, train_episode
 from recipes.run.learners import stored
 from recipes.run.recording import open_recording, record_episode
+from recipes.run.threads import use_threads
 
 
 def run(cfg: DictConfig) -> None:
     """One whole training run from its (composed) config; see ``recipes/train.py``."""
     check_config(cfg)  # the whole config, before anything is written
+    check_sweep_dir()
+    use_threads(cfg.threads)
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    c = build(cfg)
+    clock = time.perf_counter()
+    c = build(cfg)  # the env, the theory (loaded, or trained on a first run), the learner
+    setup = time.perf_counter() - clock
     state = {"episode": 0, "env_steps": 0, "metrics": [], "wall_time_s": 0.0, "seconds": {}}
     checkpoint = run_dir / F.CHECKPOINT
     if cfg.resume and checkpoint.exists():
@@ -40,6 +45,7 @@ def run(cfg: DictConfig) -> None:
     logger = open_recording(run_dir, c.env.arena) if cfg.logging.rerun else None
     start_time = time.perf_counter() - state["wall_time_s"]
     seconds = Counter(state.get("seconds", {}))  # time per phase: collect, explain, replay, evaluate
+    seconds["setup"] += setup  # outside "run": the parts built, before the first episode
     bar = tqdm(total=cfg.episodes, initial=state["episode"], desc="episodes", disable=not cfg.progress)
     if state["episode"] == 0:
         _evaluate(c, 0, state, seconds, start_time, run_dir, logger, bar)
@@ -58,13 +64,15 @@ def run(cfg: DictConfig) -> None:
     bar.close()
     if logger is not None:
         logger.shutdown()
-    F.write_timing({**seconds, "run": time.perf_counter() - start_time}, run_dir / "timing.json")
+    seconds["run"] = time.perf_counter() - start_time
+    F.write_timing(seconds, run_dir / "timing.json")
     last = state["metrics"][-1]
     print(
         f"{cfg.learner.name}, weighting={cfg.weighting}, theory {cfg.theory_size}/action: "
         f"success {last['success_rate']:.2f} after {last['episode']} episodes, {last['env_steps']} steps, "
         f"{last['wall_time_s']:.0f} s; run directory {run_dir}"
     )
+    print(F.time_line(seconds))
 
 
 def _evaluate(c: Components, episode: int, state: dict, seconds, start_time, run_dir, logger, bar) -> None:

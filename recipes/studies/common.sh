@@ -4,8 +4,9 @@
 # folder, the train / keep / clock helpers and the STUDY_STEPS filter.
 export MUJOCO_GL=${MUJOCO_GL:-disable} OMP_NUM_THREADS=1
 out=${STUDY_DIR:-multirun}
-# resume=true: the same command again skips finished runs and resumes killed ones from their checkpoints
-train() { python recipes/train.py -m resume=true "$@"; }
+# resume=true: the same command again skips finished runs and resumes killed ones from their checkpoints.
+# STUDY_LAUNCHER=ray_cluster (or submitit_slurm, submitit_local) runs every sweep through that launcher.
+train() { python recipes/train.py -m resume=true ${STUDY_LAUNCHER:+hydra/launcher=$STUDY_LAUNCHER} "$@"; }
 # a tuning step's kept setting, written into the config files it tunes: later steps compose it by default
 keep() { clock "kept by $(basename "$1"): $(python recipes/studies/tuned.py --write "$1" | tr '\n' ' ')"; }
 clock() { echo "[${study_name:?}] $(date +%T) $*"; }

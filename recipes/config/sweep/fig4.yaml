@@ -4,7 +4,7 @@
 # learner (10 seeds) in sweep/fig4_inductive.yaml; the neural Q in sweep/fig4_mlp*.yaml. One
 # sweep directory for all of them: python recipes/studies/fig4/report.py aggregates it.
 #   python recipes/train.py -m +sweep=fig4                        # local processes (joblib)
-#   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray     # a Ray cluster (hydra-ray-launcher)
+#   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray_cluster hydra.sweep.dir=/shared/fig4  # a Ray cluster
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=submitit_slurm   # SLURM (hydra-submitit-launcher)
 # Reporting seeds 0-9; tuning used 100-102 and the validation starts (sweep/tune_*.yaml).
 defaults:
@@ -26,4 +26,5 @@ hydra:
       weighting: lob,uniform
       seed: range(10)
 # joblib's default n_jobs=-1 uses every core (one thread each); other launchers take their own
-# settings (hydra.launcher.ray.init.address=auto for a Ray cluster; partition etc. for submitit_slurm).
+# settings (RAY_ADDRESS for ray_cluster: config/hydra/launcher/ray_cluster.yaml; partition etc. for
+# submitit_slurm). docs/study.md says how to run the whole study on a cluster.

@@ -25,5 +25,3 @@ hydra:
       planner.horizon: 3,8
       theory_size: 13,202,8192
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

@@ -22,5 +22,3 @@ hydra:
       explain.max_prediction_error: 0.25,0.5,1.0,2.0,4.0,8.0
       theory_size: 13,202,8192
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

@@ -19,5 +19,3 @@ hydra:
     params:
       theory_size: 13,202,8192
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

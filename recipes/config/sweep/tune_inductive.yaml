@@ -23,5 +23,3 @@ hydra:
       learner.inductive_neighbours: 9,20,40
       learner.ridge: 0.01,0.1
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

@@ -24,5 +24,3 @@ hydra:
       planner.terminal_reward: 0.25,0.5,0.75
       theory_size: 13,202,8192
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

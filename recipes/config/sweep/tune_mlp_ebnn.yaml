@@ -22,5 +22,3 @@ hydra:
       learner.slope_coef: 0.1,1.0,10.0
       theory_size: 13,202,8192
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

@@ -21,5 +21,3 @@ hydra:
     params:
       learner.lr: 0.0003,0.001,0.003
       seed: 100,101,102
-  launcher:
-    n_jobs: 2

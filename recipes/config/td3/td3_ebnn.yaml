@@ -13,6 +13,7 @@ defaults:
   - task: navigation          # navigation | point_mass
   - method: ebnn              # td3 | ebnn | ebnn_weak | ebnn_state_slopes | dyna | mage
 seed: 0
+threads: 1                    # torch's CPU threads; null: torch's own (tests/benchmarks/bench_threads.py)
 progress: true                # tqdm's bar over the frames
 env:                          # the task's (task/*.yaml): its name and frame_skip
   max_episode_steps: null     # null: the task's own (navigation 50, point_mass 1000 / frame_skip)
