@@ -94,6 +94,7 @@ def make_replay_buffer(cfg: DictConfig):
             traj_key=("collector", "traj_ids"),
             strict_length=False,
             output_layout="batch_time",  # [slices, slice_len]: each row one piece of trajectory
+            cache_values=True,  # trajectory boundaries found once per write (the storage revision), not per sample
         )
         if b.sampler == "slice"
         else RandomSampler()

@@ -124,7 +124,7 @@ def _no_ray_jobs_running(timeout: float = 60) -> None:
         time.sleep(0.2)
 
 
-def test_ray_gives_joblibs_runs_resumes_a_killed_sweep_and_refuses_a_relative_dir(setting, ray_head):
+def test_ray_gives_joblibs_runs_and_resumes_a_killed_sweep(setting, ray_head):
     tmp, theories, _, reference = setting
     env = ray_head
     launch(sweep_command("ray_cluster", tmp / "ray", theories), env)
@@ -134,6 +134,28 @@ def test_ray_gives_joblibs_runs_resumes_a_killed_sweep_and_refuses_a_relative_di
     _no_ray_jobs_running()
     launch(command, env)
     assert curves(tmp / "ray_killed") == reference
-    relative = sweep_command("ray_cluster", Path("relative_sweep"), theories, seeds="0")
-    out = subprocess.run(relative, cwd=tmp, env=env, capture_output=True, text=True, timeout=300)
-    assert out.returncode != 0 and "hydra.sweep.dir must be an absolute path" in out.stderr
+
+
+@pytest.mark.parametrize(
+    "launcher, sweep_dir, refused",
+    [("ray_cluster", "relative_sweep", True), ("ray_cluster", "/shared/sweep", False), ("joblib", "relative", False)],
+)
+def test_a_ray_sweep_refuses_a_relative_sweep_dir(launcher, sweep_dir, refused):
+    # each Ray job resolves hydra.sweep.dir in its worker's folder (the raylet's, measured)
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+
+    from recipes.run.checks import check_sweep_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        overrides = [f"hydra/launcher={launcher}", f"hydra.sweep.dir={sweep_dir}", "hydra.mode=MULTIRUN", "run_dir=."]
+        cfg = compose("train", overrides=overrides, return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    try:
+        if refused:
+            with pytest.raises(ValueError, match=r"hydra\.sweep\.dir must be an absolute path"):
+                check_sweep_dir()
+        else:
+            check_sweep_dir()
+    finally:
+        HydraConfig.instance().cfg = None

@@ -560,3 +560,33 @@ def test_td3_recipe_refuses_checkpoints_it_cannot_resume_exactly():
         check_checkpointing(cfg("point_mass", 250, skip=1))  # 1,000-step episodes
     with pytest.raises(ValueError, match="whole episodes in a batch"):
         check_checkpointing(cfg("point_mass", 240, steps=25, batch=60))
+
+
+def test_the_dqn_recipes_cached_slice_sampler_draws_what_an_uncached_one_draws():
+    # cache_values keeps the trajectory boundaries until the storage is written: the same slices
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+
+    from recipes.dqn_ebnn import make_replay_buffer
+
+    cfg = OmegaConf.create({"buffer": {"buffer_size": 100, "batch_size": 24, "sampler": "slice", "slice_len": 4,
+                                       "prioritized": False}})  # fmt: skip
+    cached = make_replay_buffer(cfg)
+    assert cached.sampler.cache_values
+    plain = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100), batch_size=24,
+        sampler=SliceSampler(slice_len=4, traj_key=("collector", "traj_ids"), strict_length=False,
+                             output_layout="batch_time"),
+    )  # fmt: skip
+    episodes = torch.repeat_interleave(torch.arange(12), torch.tensor([3, 7, 5, 9, 4, 6, 8, 2, 5, 7, 3, 6]))
+    step = torch.arange(len(episodes), dtype=torch.float32)
+    data = TensorDict({"step": step, ("collector", "traj_ids"): episodes}, batch_size=[len(episodes)])
+    for start, stop in ((0, 30), (30, 50), (50, len(episodes))):  # writes between samples clear the cache
+        for rb in (cached, plain):
+            rb.extend(data[start:stop])
+        for draw in range(3):
+            torch.manual_seed(draw)
+            a = cached.sample()["step"]
+            torch.manual_seed(draw)
+            assert torch.equal(a, plain.sample()["step"])

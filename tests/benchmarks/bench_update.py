@@ -48,7 +48,11 @@ def make_update(ebnn: bool, data, theory, batch: int, sampler: str, compile_: bo
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(len(data)),
         sampler=SliceSampler(
-            slice_len=8, traj_key=("collector", "traj_ids"), strict_length=False, output_layout="batch_time"
+            slice_len=8,
+            traj_key=("collector", "traj_ids"),
+            strict_length=False,
+            output_layout="batch_time",
+            cache_values=True,  # as the recipe: boundaries found once per write
         )
         if sampler == "slice"
         else RandomSampler(),
