@@ -80,3 +80,79 @@ def test_a_documented_command_still_works(label, script, args):
     config_dir = (path.parent / entry.group(1)).resolve()
     with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
         compose(entry.group(2), overrides=overrides(args))
+
+
+FIG3C_ROWS = {  # docs/theories.md's table row -> recipes/results/fig3c.csv's column
+    "prior chosen": "prior", "state error": "state_error", "reward error": "reward_error",
+    "mean ‖J − I‖": "jacobian_deviation", "mean ‖ρ‖": "reward_gradient_norm",
+}  # fmt: skip
+
+
+def test_the_theories_table_is_the_committed_fig3c():
+    # each typed figure is the committed value rounded to the places it is typed with
+    import csv
+
+    table = {}
+    for line in (ROOT / "docs" / "theories.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells[0] in FIG3C_ROWS or cells[0] == "examples / action":
+            table[cells[0]] = cells[1:]
+    with open(ROOT / "recipes" / "results" / "fig3c.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert table["examples / action"] == [r["examples_per_action"] for r in rows]
+    assert set(table) == {*FIG3C_ROWS, "examples / action"}
+    for name, column in FIG3C_ROWS.items():
+        for typed, row in zip(table[name], rows, strict=True):
+            places = len(typed.split(".")[1]) if "." in typed else 0
+            assert abs(round(float(row[column]), places) - float(typed)) < 1e-12, (
+                f"docs/theories.md: {name} at {row['examples_per_action']} typed {typed}, fig3c.csv {row[column]}"
+            )
+
+
+HEADLINES = {  # docs/study.md's seeds table: row label -> the headline it quotes
+    "0-9 (the study: `headline.md`)": "headline.md",
+    "10-29 (never used: `unseen_seeds/headline.md`)": "unseen_seeds/headline.md",
+    "0-29 (`unseen_seeds/pooled/headline.md`)": "unseen_seeds/pooled/headline.md",
+}
+
+
+def _table_rows(path: Path) -> list[list[str]]:
+    lines = [x.strip() for x in path.read_text().splitlines() if x.strip().startswith("|")]
+    return [[c.strip().replace("**", "") for c in x.strip("|").split("|")] for x in lines]
+
+
+def test_the_studys_seeds_table_quotes_the_committed_headlines():
+    doc = {row[0]: row[1:] for row in _table_rows(ROOT / "docs" / "study.md")}
+    for label, name in HEADLINES.items():
+        rows = _table_rows(ROOT / "recipes" / "results" / name)
+        header = rows[0]
+        (line,) = [dict(zip(header, r, strict=True)) for r in rows[2:] if r[0] == "local_quadratic"]
+        difference = line["area difference"]
+        expected = [difference if difference.startswith("-") else f"+{difference}", line["ratio"],
+                    line["ratio, first evaluation"]]  # fmt: skip
+        assert doc[label] == expected, f"docs/study.md's row {label!r} differs from recipes/results/{name}"
+
+
+TUNING_ROWS = {  # docs/study.md's protocol table: row -> the tuning section of recipes/results/summary.md
+    "local quadratic, shared": "local_quadratic, weighting=none",
+    "local quadratic, EBNN": "local_quadratic, weighting=lob",
+    "neural, shared": "mlp, weighting=none",
+    "neural, EBNN": "mlp, weighting=lob",
+}
+
+
+def test_the_studys_protocol_table_quotes_the_committed_tuning():
+    # each row's scores, in grid order, and the bold one is the setting the tuning kept
+    sections = (ROOT / "recipes" / "results" / "summary.md").read_text().split("\n### ")[1:]
+    doc = {line.split("|")[1].strip(): line.split("|")[2] for line in (ROOT / "docs" / "study.md").read_text()
+           .splitlines() if line.startswith("| ") and line.split("|")[1].strip() in TUNING_ROWS}  # fmt: skip
+    assert set(doc) == set(TUNING_ROWS)
+    for row, heading in TUNING_ROWS.items():
+        (section,) = [s for s in sections if s.startswith(heading + ":")]
+        table = [[c.strip() for c in x.strip("|").split("|")] for x in section.splitlines() if x.startswith("|")]
+        header, body = table[0], table[2:]
+        scores = [r[header.index("mean validation success")] for r in body]
+        kept = [r[header.index("kept")] == "yes" for r in body]
+        typed = re.findall(r"(\*\*)?(\d\.\d{3})\b", doc[row].split(": ", 1)[1])
+        assert [v for _, v in typed] == scores, f"docs/study.md's {row!r} scores differ from summary.md's {heading}"
+        assert [bold == "**" for bold, _ in typed] == kept, f"docs/study.md's {row!r} bolds another setting"
