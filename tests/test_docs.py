@@ -156,3 +156,27 @@ def test_the_studys_protocol_table_quotes_the_committed_tuning():
         typed = re.findall(r"(\*\*)?(\d\.\d{3})\b", doc[row].split(": ", 1)[1])
         assert [v for _, v in typed] == scores, f"docs/study.md's {row!r} scores differ from summary.md's {heading}"
         assert [bold == "**" for bold, _ in typed] == kept, f"docs/study.md's {row!r} bolds another setting"
+
+
+INTERVAL = re.compile(r"([+\-−]?\d+(?:\.\d+)?) \[([+\-−]?\d+(?:\.\d+)?), ([+\-−]?\d+(?:\.\d+)?)\]")
+
+
+def _intervals(text: str) -> list[tuple[str, str, str]]:
+    """Every ``x [lo, hi]`` in ``text``, with the typographic minus and the plus sign dropped."""
+    found = INTERVAL.finditer(text.replace("**", ""))
+    return [tuple(v.replace("−", "-").lstrip("+") for v in m.groups()) for m in found]
+
+
+@pytest.mark.parametrize("doc", sorted(p.name for p in (ROOT / "docs").glob("*.md")))
+def test_every_interval_the_docs_give_is_in_the_committed_results(doc):
+    # an estimate with its interval is a result: the report that wrote it is committed under
+    # recipes/results/ (the docs may round it, to within half a unit of the last place typed)
+    reports = (ROOT / "recipes" / "results").rglob("*.md")
+    committed = {tuple(float(v) for v in t) for p in reports for t in _intervals(p.read_text())}
+
+    def found(typed: tuple[str, str, str]) -> bool:
+        half = [0.5 * 10.0 ** -(len(v.split(".")[1]) if "." in v else 0) + 1e-9 for v in typed]
+        return any(all(abs(r - float(v)) <= h for r, v, h in zip(row, typed, half)) for row in committed)
+
+    missing = [t for t in _intervals((ROOT / "docs" / doc).read_text()) if not found(t)]
+    assert not missing, f"docs/{doc} quotes intervals no committed result holds: {missing}"
