@@ -11,6 +11,7 @@ import argparse
 import csv
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 
@@ -21,6 +22,12 @@ from envs.transitions import CONTINUOUS_TASKS, collect_continuous_transitions
 from recipes.outputs import pyplot, save_figure
 
 HELD_OUT = 2000  # transitions of the held-out stream, for the errors only
+
+
+def default_dir() -> Path:
+    """Where the TD3 recipe looks for its theories (``ebnn.theory_dir``'s default):
+    ``$EBNN_CACHE/continuous_theories``, else ``~/.cache/ebnn_rl/continuous_theories``."""
+    return Path(os.environ.get("EBNN_CACHE", Path.home() / ".cache" / "ebnn_rl")) / "continuous_theories"
 
 
 def theory_path(theory_dir, task: str, size: int, hidden, steps: int, prior: float, frame_skip: int = 1) -> Path:
@@ -102,9 +109,10 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=4000)
     parser.add_argument("--prior", type=float, default=1.0)
     parser.add_argument("--frame-skip", type=int, default=1, help="point_mass: control steps per action")
-    parser.add_argument("--dir", default=str(Path.home() / ".cache" / "ebnn_rl" / "continuous_theories"))
+    parser.add_argument("--dir", default=None, help="default: where td3_ebnn.py looks (EBNN_CACHE honoured)")
     parser.add_argument("--out", default="recipes/results")
     args = parser.parse_args(argv)
+    args.dir = args.dir or default_dir()
     models = [load_theory(args.dir, args.task, n, args.hidden, args.steps, args.prior, args.frame_skip)
               for n in sorted(args.sizes)]  # fmt: skip
     for m in models:

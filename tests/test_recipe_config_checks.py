@@ -163,3 +163,14 @@ def test_a_resumed_runs_log_keeps_the_line_endings_it_was_written_with(tmp_path)
     crlf.write_bytes(b"100,1.0\r\n300,2.0\r\n")
     truncate_logs(tmp_path, 250)
     assert crlf.read_bytes() == b"100,1.0\r\n"
+
+
+@pytest.mark.parametrize("cache", [None, "/somewhere/cache"])
+def test_continuous_theories_default_dir_is_where_the_td3_recipe_looks(cache, monkeypatch):
+    from recipes.continuous_theories import default_dir
+
+    if cache is None:
+        monkeypatch.delenv("EBNN_CACHE", raising=False)
+    else:
+        monkeypatch.setenv("EBNN_CACHE", cache)
+    assert default_dir() == Path(td3().ebnn.theory_dir)
