@@ -5,6 +5,7 @@ The commands themselves run, in their quick forms, in test_recipes.py and test_f
 
 from __future__ import annotations
 
+import functools
 import py_compile
 import re
 import shlex
@@ -88,23 +89,28 @@ FIG3C_ROWS = {  # docs/theories.md's table row -> recipes/results/fig3c.csv's co
 }  # fmt: skip
 
 
+def _table_rows(text: str) -> list[list[str]]:
+    """Every markdown table row of ``text``, as its stripped cells."""
+    rows = (x.strip() for x in text.splitlines() if x.strip().startswith("|"))
+    return [[c.strip() for c in x.strip("|").split("|")] for x in rows]
+
+
+def _places(typed: str) -> int:
+    return len(typed.split(".")[1]) if "." in typed else 0
+
+
 def test_the_theories_table_is_the_committed_fig3c():
     # each typed figure is the committed value rounded to the places it is typed with
     import csv
 
-    table = {}
-    for line in (ROOT / "docs" / "theories.md").read_text().splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if cells[0] in FIG3C_ROWS or cells[0] == "examples / action":
-            table[cells[0]] = cells[1:]
+    table = {r[0]: r[1:] for r in _table_rows((ROOT / "docs" / "theories.md").read_text())}
     with open(ROOT / "recipes" / "results" / "fig3c.csv") as f:
         rows = list(csv.DictReader(f))
     assert table["examples / action"] == [r["examples_per_action"] for r in rows]
-    assert set(table) == {*FIG3C_ROWS, "examples / action"}
+    assert set(FIG3C_ROWS) <= set(table)
     for name, column in FIG3C_ROWS.items():
         for typed, row in zip(table[name], rows, strict=True):
-            places = len(typed.split(".")[1]) if "." in typed else 0
-            assert abs(round(float(row[column]), places) - float(typed)) < 1e-12, (
+            assert abs(round(float(row[column]), _places(typed)) - float(typed)) < 1e-12, (
                 f"docs/theories.md: {name} at {row['examples_per_action']} typed {typed}, fig3c.csv {row[column]}"
             )
 
@@ -116,15 +122,11 @@ HEADLINES = {  # docs/study.md's seeds table: row label -> the headline it quote
 }
 
 
-def _table_rows(path: Path) -> list[list[str]]:
-    lines = [x.strip() for x in path.read_text().splitlines() if x.strip().startswith("|")]
-    return [[c.strip().replace("**", "") for c in x.strip("|").split("|")] for x in lines]
-
-
 def test_the_studys_seeds_table_quotes_the_committed_headlines():
-    doc = {row[0]: row[1:] for row in _table_rows(ROOT / "docs" / "study.md")}
+    plain = [[c.replace("**", "") for c in r] for r in _table_rows((ROOT / "docs" / "study.md").read_text())]
+    doc = {row[0]: row[1:] for row in plain}
     for label, name in HEADLINES.items():
-        rows = _table_rows(ROOT / "recipes" / "results" / name)
+        rows = _table_rows((ROOT / "recipes" / "results" / name).read_text())
         header = rows[0]
         (line,) = [dict(zip(header, r, strict=True)) for r in rows[2:] if r[0] == "local_quadratic"]
         difference = line["area difference"]
@@ -144,13 +146,11 @@ TUNING_ROWS = {  # docs/study.md's protocol table: row -> the tuning section of 
 def test_the_studys_protocol_table_quotes_the_committed_tuning():
     # each row's scores, in grid order, and the bold one is the setting the tuning kept
     sections = (ROOT / "recipes" / "results" / "summary.md").read_text().split("\n### ")[1:]
-    doc = {line.split("|")[1].strip(): line.split("|")[2] for line in (ROOT / "docs" / "study.md").read_text()
-           .splitlines() if line.startswith("| ") and line.split("|")[1].strip() in TUNING_ROWS}  # fmt: skip
+    doc = {r[0]: r[1] for r in _table_rows((ROOT / "docs" / "study.md").read_text()) if r[0] in TUNING_ROWS}
     assert set(doc) == set(TUNING_ROWS)
     for row, heading in TUNING_ROWS.items():
         (section,) = [s for s in sections if s.startswith(heading + ":")]
-        table = [[c.strip() for c in x.strip("|").split("|")] for x in section.splitlines() if x.startswith("|")]
-        header, body = table[0], table[2:]
+        header, _, *body = _table_rows(section)
         scores = [r[header.index("mean validation success")] for r in body]
         kept = [r[header.index("kept")] == "yes" for r in body]
         typed = re.findall(r"(\*\*)?(\d\.\d{3})\b", doc[row].split(": ", 1)[1])
@@ -167,16 +167,19 @@ def _intervals(text: str) -> list[tuple[str, str, str]]:
     return [tuple(v.replace("−", "-").lstrip("+") for v in m.groups()) for m in found]
 
 
+@functools.cache
+def _committed_intervals() -> frozenset[tuple[float, float, float]]:
+    reports = (ROOT / "recipes" / "results").rglob("*.md")
+    return frozenset(tuple(float(v) for v in t) for p in reports for t in _intervals(p.read_text()))
+
+
 @pytest.mark.parametrize("doc", sorted(p.name for p in (ROOT / "docs").glob("*.md")))
 def test_every_interval_the_docs_give_is_in_the_committed_results(doc):
     # an estimate with its interval is a result: the report that wrote it is committed under
     # recipes/results/ (the docs may round it, to within half a unit of the last place typed)
-    reports = (ROOT / "recipes" / "results").rglob("*.md")
-    committed = {tuple(float(v) for v in t) for p in reports for t in _intervals(p.read_text())}
-
     def found(typed: tuple[str, str, str]) -> bool:
-        half = [0.5 * 10.0 ** -(len(v.split(".")[1]) if "." in v else 0) + 1e-9 for v in typed]
-        return any(all(abs(r - float(v)) <= h for r, v, h in zip(row, typed, half)) for row in committed)
+        half = [0.5 * 10.0 ** -_places(v) + 1e-9 for v in typed]
+        return any(all(abs(r - float(v)) <= h for r, v, h in zip(row, typed, half)) for row in _committed_intervals())
 
     missing = [t for t in _intervals((ROOT / "docs" / doc).read_text()) if not found(t)]
     assert not missing, f"docs/{doc} quotes intervals no committed result holds: {missing}"

@@ -9,7 +9,6 @@ from __future__ import annotations
 import csv
 import os
 import secrets
-import shutil
 import signal
 import socket
 import subprocess
@@ -24,11 +23,11 @@ SEEDS = 2  # run side by side: a kill after the first checkpoint leaves a run un
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("launchers")]  # one worker: one reference, one Ray head
 
 
-def sweep_command(launcher: str, sweep_dir: Path, theories: Path, seeds: str = f"range({SEEDS})") -> list[str]:
+def sweep_command(launcher: str, sweep_dir: Path, theories: Path) -> list[str]:
     """A small Fig. 4 sweep: one cheap theory, ``SEEDS`` seeds, a checkpoint every 2 episodes."""
     return [
         sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "+sweep=fig4", f"hydra/launcher={launcher}",
-        "theory_size=5", "weighting=lob", f"seed={seeds}", "resume=true", "episodes=6", "checkpoint_every=2",
+        "theory_size=5", "weighting=lob", f"seed=range({SEEDS})", "resume=true", "episodes=6", "checkpoint_every=2",
         "evaluation.eval_every=2", "evaluation.test_starts=10", f"theory.dir={theories}", "theory.steps=200",
         "theory.selection_steps=100", "theory.held_out_per_action=100", f"hydra.sweep.dir={sweep_dir}",
     ]  # fmt: skip
@@ -98,22 +97,22 @@ def _free_port() -> int:
 @pytest.fixture
 def ray_head(setting):
     """A Ray head on localhost (token authentication, as Ray now requires), stopped afterwards."""
-    if shutil.which("ray") is None and not (Path(sys.executable).parent / "ray").exists():
+    ray = Path(sys.executable).parent / "ray"  # the environment's own CLI, beside this python
+    if not ray.exists():
         pytest.fail("the ray CLI is missing: pip install -e '.[test]' installs hydra-ray-launcher and Ray")
     tmp, _, env, _ = setting
     token = tmp / "ray_token"
     token.write_text(secrets.token_hex(32))
     port = _free_port()
     env = dict(env, RAY_AUTH_TOKEN_PATH=str(token), RAY_USAGE_STATS_ENABLED="0", RAY_ADDRESS=f"127.0.0.1:{port}")
-    ray = str(Path(sys.executable).parent / "ray")
-    start = [ray, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
+    start = [str(ray), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
              "--include-dashboard=false", "--disable-usage-stats"]  # fmt: skip
     out = subprocess.run(start, cwd=tmp, env=env, capture_output=True, text=True, timeout=120)  # workers' folder
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     try:
         yield env
     finally:
-        subprocess.run([ray, "stop", "--force"], env=env, capture_output=True, timeout=120)
+        subprocess.run([str(ray), "stop", "--force"], env=env, capture_output=True, timeout=120)
 
 
 def _no_ray_jobs_running(timeout: float = 60) -> None:

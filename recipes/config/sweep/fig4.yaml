@@ -4,7 +4,7 @@
 # learner (10 seeds) in sweep/fig4_inductive.yaml; the neural Q in sweep/fig4_mlp*.yaml. One
 # sweep directory for all of them: python recipes/studies/fig4/report.py aggregates it.
 #   python recipes/train.py -m +sweep=fig4                        # local processes (joblib)
-#   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray_cluster hydra.sweep.dir=/shared/fig4  # a Ray cluster
+#   python recipes/train.py -m +sweep=fig4 hydra/launcher=ray_cluster hydra.sweep.dir=<shared folder>/fig4  # a Ray cluster
 #   python recipes/train.py -m +sweep=fig4 hydra/launcher=submitit_slurm   # SLURM (hydra-submitit-launcher)
 # Reporting seeds 0-9; tuning used 100-102 and the validation starts (sweep/tune_*.yaml).
 defaults:
