@@ -48,6 +48,12 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         value_network: the (target) Q network.
         slopes: write ``slope_target`` too (E5); ``False`` gives value targets alone and needs
             no explanation in the data (the purely inductive learner).
+        curvature: write ``curvature_target`` too (``Ĥ_t``,
+            :func:`~ebnn_rl.functional.td_lambda_curvature_estimate`), from the explainer's
+            ``model_hessian`` and ``reward_hessian`` and the value network's Hessian at the next
+            states: ``action_value_hessian`` ``[*B, A, d, d]`` where the network writes it (a
+            ``LocalQuadraticQ(curvature=True)``), by double backward otherwise (forward mode under
+            ``torch.compile``).
         time_dim: the time dimension of the data; default: the one named ``"time"``, else the last.
     """
 
@@ -63,6 +69,10 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         reward_gradient: NestedKey = keys.REWARD_GRADIENT
         value_target: NestedKey = keys.VALUE_TARGET
         slope_target: NestedKey = keys.SLOPE_TARGET
+        action_value_hessian: NestedKey = keys.ACTION_VALUE_HESSIAN
+        model_hessian: NestedKey = keys.MODEL_HESSIAN
+        reward_hessian: NestedKey = keys.REWARD_HESSIAN
+        curvature_target: NestedKey = keys.CURVATURE_TARGET
         traj_ids: NestedKey = keys.TRAJ_IDS
         # unused, kept so TorchRL's loss plumbing (which forwards these names) finds them
         advantage: NestedKey = "advantage"
@@ -79,34 +89,42 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         lmbda: float,
         value_network: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor],
         slopes: bool = True,
+        curvature: bool = False,
         time_dim: int | None = None,
         device: torch.device | None = None,
     ):
         F._check_unit_interval(gamma=gamma, lmbda=lmbda)
+        if curvature and not slopes:
+            raise ValueError("curvature=True needs slopes=True: the curvature recursion carries the slopes")
         if value_network is None or not callable(value_network):
             raise TypeError("value_network must be a module mapping observations to action values")
         super().__init__(value_network=value_network, differentiable=False, device=device)
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         self.register_buffer("lmbda", torch.tensor(float(lmbda)))
         self.time_dim = time_dim
-        self.slopes = bool(slopes)
+        self.slopes, self.curvature = bool(slopes), bool(curvature)
         self._one_step = float(lmbda) == 0  # TD(0): the one-step targets in closed form
 
     @property
     def in_keys(self):
         k = self.tensor_keys
         ins = [k.observation, ("next", k.observation), ("next", k.reward), ("next", k.done), ("next", k.terminated)]
+        if self.curvature:
+            ins += [k.model_hessian, k.reward_hessian]
         return [*ins, k.model_jacobian, k.reward_gradient] if self.slopes else ins
 
     @property
     def out_keys(self):
         k = self.tensor_keys
+        if self.curvature:
+            return [k.value_target, k.slope_target, k.curvature_target]
         return [k.value_target, k.slope_target] if self.slopes else [k.value_target]
 
     def forward(
         self, tensordict: TensorDictBase, *, params=None, target_params: TensorDictBase | None = None, **kwargs
     ) -> TensorDictBase:
-        """Writes ``value_target`` ``[*B, T, 1]`` and (with ``slopes``) ``slope_target`` ``[*B, T, d]``."""
+        """Writes ``value_target`` ``[*B, T, 1]``, (with ``slopes``) ``slope_target`` ``[*B, T, d]``
+        and (with ``curvature``) ``curvature_target`` ``[*B, T, d, d]``."""
         for key, target in zip(self.out_keys, self.estimate(tensordict, target_params=target_params)):
             tensordict.set(key, target)
         return tensordict
@@ -116,7 +134,8 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         return self.estimate(tensordict, target_params=target_params)[0]
 
     def estimate(self, tensordict: TensorDictBase, *, target_params=None) -> tuple[torch.Tensor, ...]:
-        """``(Q̂, ∇̂)`` (``(Q̂,)`` without ``slopes``) for the data in ``tensordict``, without writing them."""
+        """``(Q̂, ∇̂)`` (``(Q̂,)`` without ``slopes``, ``(Q̂, ∇̂, Ĥ)`` with ``curvature``) for the data
+        in ``tensordict``, without writing them."""
         k = self.tensor_keys
         reward, done, terminated = (self._get(tensordict, ("next", key)) for key in (k.reward, k.done, k.terminated))
         obs, next_obs = self._get(tensordict, k.observation), self._get(tensordict, ("next", k.observation))
@@ -125,13 +144,23 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         time_dim = self._get_time_dim(None, tensordict) - tensordict.ndim - 1
         # a step whose successor in the data is not its successor in the world ends its return there
         cut = done.bool() | F.successor_cuts(obs, next_obs, done, tensordict.get(k.traj_ids, None), time_dim=time_dim)
-        value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params, grad=self.slopes)
+        if self.curvature:
+            value, grad, hessian = self.next_state_value_grad_hessian(next_obs, target_params=target_params)
+        else:
+            value, grad = self.next_state_value_and_grad(next_obs, target_params=target_params, grad=self.slopes)
         value_target = F.td_lambda_value_estimate(
             self.gamma, self._trace, value, reward.to(value.dtype), cut, terminated, time_dim=time_dim
         )
         if not self.slopes:
             return (value_target,)
         jacobian, reward_grad = self._get(tensordict, k.model_jacobian), self._get(tensordict, k.reward_gradient)
+        if self.curvature:
+            model_hessian, reward_hessian = (self._get(tensordict, key) for key in (k.model_hessian, k.reward_hessian))
+            slope_target, curvature_target = F.td_lambda_curvature_estimate(
+                self.gamma, self._trace, grad, hessian, reward_grad, reward_hessian, jacobian, model_hessian, cut,
+                terminated, time_dim=time_dim,
+            )  # fmt: skip
+            return value_target, slope_target, curvature_target
         slope_target = F.td_lambda_slope_estimate(
             self.gamma, self._trace, grad, reward_grad, jacobian, cut, terminated, time_dim=time_dim
         )
@@ -160,6 +189,46 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
                 index = best.unsqueeze(-1).expand(*best.shape, action_value_grad.shape[-1])
                 slope = action_value_grad.gather(-2, index).squeeze(-2)
         return value.detach(), slope.detach()
+
+    def next_state_value_grad_hessian(self, observation: torch.Tensor, *, target_params=None):
+        """``V(s)`` ``[*B, 1]``, ``g = ∂Q(s, a*)/∂s`` ``[*B, d]`` and ``G = ∂²Q(s, a*)/∂s²``
+        ``[*B, d, d]`` for the greedy ``a*``, detached: the network's own ``action_value_hessian``
+        where it writes one, else by double backward (compiled: forward mode,
+        :func:`~ebnn_rl.functional.input_hessian`, the same numbers)."""
+        F._check_finite(**{"next observation": observation})
+        context = target_params.to_module(self.value_network) if target_params is not None else nullcontext()
+        obs = observation.detach()
+        with context, torch.no_grad():
+            if self._writes_hessian():
+                out = self._network_out(obs)
+                action_value = out.get(self.tensor_keys.action_value)
+                value, best = action_value.max(-1, keepdim=True)
+                grads = out.get(self.tensor_keys.action_value_grad)
+                hessians = out.get(self.tensor_keys.action_value_hessian)
+                slope = grads.gather(-2, best.unsqueeze(-1).expand(*best.shape, grads.shape[-1])).squeeze(-2)
+                index = best[..., None, None].expand(*best.shape, *hessians.shape[-2:])
+                return value, slope, hessians.gather(-3, index).squeeze(-3)
+            best = self._action_values(obs)[0].argmax(-1, keepdim=True)  # a* held: the Hessian of its branch
+            chosen = lambda o: self._action_values(o)[0].gather(-1, best)  # noqa: E731
+            if torch.compiler.is_compiling():  # autograd.grad inside a compiled region breaks the graph
+                return F.input_hessian(chosen, obs)
+            with torch.enable_grad():  # reverse over reverse, d + 1 backward passes: 14x faster than forward mode
+                x = obs.requires_grad_(True)
+                value = chosen(x)
+                (slope,) = torch.autograd.grad(value.sum(), x, create_graph=True)
+                entries = range(x.shape[-1])
+                columns = [torch.autograd.grad(slope[..., j].sum(), x, retain_graph=True, allow_unused=True,
+                                               materialize_grads=True)[0] for j in entries]  # 0 for a linear Q
+            hessian = torch.stack(columns, dim=-1)
+            return value.detach(), slope.detach(), 0.5 * (hessian + hessian.mT)
+
+    def _writes_hessian(self) -> bool:
+        """Whether the value network writes its own ``action_value_hessian``."""
+        return self.tensor_keys.action_value_hessian in getattr(self.value_network, "out_keys", ())
+
+    def _network_out(self, obs: torch.Tensor) -> TensorDictBase:
+        in_key, _ = network_keys(self.value_network, self.tensor_keys.observation, self.tensor_keys.action_value)
+        return self.value_network(TensorDict({in_key: obs}, batch_size=obs.shape[:-1]))
 
     def _load_from_state_dict(self, *args, **kwargs):
         super()._load_from_state_dict(*args, **kwargs)

@@ -1,4 +1,4 @@
-"""EBNN's math as pure tensor functions (DESIGN section 4, equations E2-E5).
+"""EBNN's math as pure tensor functions (DESIGN section 4, equations E2-E5, and E5's curvature).
 
 Conventions, as in ``torchrl.objectives.value.functional``: trajectories are ``[*B, T, F]`` with
 time at ``time_dim`` (default ``-2``, the dimension before the features); ``done[..., t]``
@@ -24,6 +24,8 @@ __all__ = [
     "check_angle_dims",
     "checks_value",
     "input_gradient",
+    "input_hessian",
+    "model_curvature_explanation",
     "model_explanation",
     "n_step_accuracy",
     "one_step_accuracy",
@@ -33,6 +35,7 @@ __all__ = [
     "state_action_explanation",
     "successor_cuts",
     "td_lambda_action_slope_estimate",
+    "td_lambda_curvature_estimate",
     "td_lambda_slope_estimate",
     "td_lambda_value_estimate",
     "value_checks",
@@ -367,6 +370,49 @@ def input_gradient(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Te
     return q, torch.cat([tangent for _, tangent in columns], dim=-1)
 
 
+def model_curvature_explanation(model, observation: torch.Tensor, action: torch.Tensor):
+    """E1 with second derivatives, for any model ``M(s, a) -> (ŝ', r̂)``: ``(ŝ', r̂, J, ρ, ∇²M, ∇²r̂)``
+
+        ``∇²M[..., k, i, j] = ∂²ŝ'_k/∂s_i∂s_j``,  ``∇²r̂[..., i, j] = ∂²r̂/∂s_i∂s_j``,
+
+    with ``J`` and ``ρ`` as :func:`model_explanation` gives them, by forward over forward mode
+    (``torch.func.jvp`` of a ``jvp``): one pass per pair ``i <= j`` with the tangents ``e_i``,
+    ``e_j`` at every sample at once (the model must treat samples independently), the other half
+    by symmetry. No gradient flows into the model.
+
+    Shapes: ``observation`` ``[*B, d]``. Returns ``[*B, d]``, ``[*B, 1]``, ``[*B, d, d]``, ``[*B, d]``,
+    ``[*B, d, d, d]``, ``[*B, d, d]``.
+    """
+    next_obs, reward, jac, rho = model_explanation(model, observation, action)
+    obs, d = observation.detach(), observation.shape[-1]
+
+    def along(i):  # s -> ∂(ŝ', r̂)/∂s_i at s
+        return lambda s: torch.func.jvp(lambda x: model(x, action), (s,), (_basis(s, i),))[1]
+
+    second = obs.new_zeros(*obs.shape[:-1], d + 1, d, d)  # [*B, d + 1, d, d]: (ŝ', r̂) entries first
+    with torch.no_grad():
+        for i in range(d):
+            for j in range(i, d):
+                ds, dr = torch.func.jvp(along(i), (obs,), (_basis(obs, j),))[1]
+                second[..., i, j] = second[..., j, i] = torch.cat([ds, dr], dim=-1)
+    return next_obs, reward, jac, rho, second[..., :d, :, :], second[..., d, :, :]
+
+
+def input_hessian(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(q, ∂q/∂s, ∂²q/∂s²)`` for ``q = f(s)`` ``[*B, 1]`` at ``s = observation`` ``[*B, d]``:
+    the Hessian column ``j`` is the forward-mode derivative of :func:`input_gradient` along
+    ``e_j`` (``d`` passes of ``d`` passes, every sample at once; ``f`` must treat samples
+    independently). The bootstrap's curvature ``∇²V(s_{t+1})`` of
+    :func:`td_lambda_curvature_estimate`. Returns ``[*B, 1]``, ``[*B, d]``, ``[*B, d, d]``."""
+    q, slope = input_gradient(f, observation)
+    columns = [
+        torch.func.jvp(lambda s: input_gradient(f, s)[1], (observation,), (_basis(observation, j),))[1]
+        for j in range(observation.shape[-1])
+    ]
+    hessian = torch.stack(columns, dim=-1)
+    return q, slope, 0.5 * (hessian + hessian.mT)  # symmetric up to rounding: made exactly so
+
+
 def _basis(like: torch.Tensor, j: int) -> torch.Tensor:
     """``e_j`` at every sample: ``[*B, d]``, the state-entry basis vector ``j``. Contiguous: a
     broadcast view of ``eye[j]`` fails under ``torch.compile`` with dynamic shapes (a slice
@@ -492,6 +538,93 @@ def td_lambda_action_slope_estimate(
         torch.cat([model_jacobian, model_action_jacobian], -1), done, terminated, time_dim,
     )  # fmt: skip
     return both[..., :d], both[..., d:]
+
+
+def td_lambda_curvature_estimate(
+    gamma: float,
+    lmbda: float,
+    next_state_value_grad: torch.Tensor,
+    next_state_value_hessian: torch.Tensor,
+    reward_grad: torch.Tensor,
+    reward_hessian: torch.Tensor,
+    model_jacobian: torch.Tensor,
+    model_hessian: torch.Tensor,
+    done: torch.Tensor,
+    terminated: torch.Tensor,
+    *,
+    time_dim: int = -2,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """E5 and its derivative: the slope ``∇̂_t`` and the curvature ``Ĥ_t`` of Eq. 1's target
+    with respect to the state, through the action models (the paper's open question d):
+
+        ``D_{t+1} = (1 − term_t) [(1 − λ) g_{t+1} + λ ∇̂_{t+1}]``
+        ``H̃_{t+1} = (1 − term_t) [(1 − λ) G_{t+1} + λ Ĥ_{t+1}]``
+        ``∇̂_t = ρ_t + γ D_{t+1} J_t``
+        ``Ĥ_t = ∇²r̂_t + γ [J_tᵀ H̃_{t+1} J_t + Σ_k D_{t+1,k} ∇²M_{t,k}]``
+
+    with ``J_t``, ``ρ_t`` as in :func:`td_lambda_slope_estimate`, ``∇²M_{t,k} = ∂²ŝ'_k/∂s²``
+    and ``∇²r̂_t = ∂²r̂/∂s²`` at ``s_t`` (``model_hessian``, ``reward_hessian``), and
+    ``g_{t+1}``, ``G_{t+1} = ∇²Q(s, a*_{t+1})`` at ``s_{t+1}`` the bootstrap's slope and
+    curvature. Where the episode is cut (``done`` and not ``terminated``), ``∇̂_{t+1}`` and
+    ``Ĥ_{t+1}`` are replaced by ``g_{t+1}`` and ``G_{t+1}``; at a terminal step ``Ĥ_t = ∇²r̂_t``.
+    Differentiating ``∇̂_t`` once more: ``D_{t+1}`` is the slope of the bracket of E4 at
+    ``s_{t+1}`` and ``H̃_{t+1}`` its Hessian, and the chain rule for ``u(M(s))`` gives
+    ``∂²u/∂s_i∂s_j = Σ_{kl} H̃_{kl} J_{ki} J_{lj} + Σ_k D_k ∂²M_k/∂s_i∂s_j``
+    (docs/curvature.md derives it). The slope is the one :func:`td_lambda_slope_estimate` gives.
+
+    Shapes: ``next_state_value_grad``, ``reward_grad`` ``[*B, T, d]``; ``next_state_value_hessian``,
+    ``reward_hessian``, ``model_jacobian`` ``[*B, T, d, d]``; ``model_hessian`` ``[*B, T, d, d, d]``
+    (``[..., k, i, j]``); ``done``, ``terminated`` ``[*B, T, 1]``. Returns ``[*B, T, d]`` and
+    ``[*B, T, d, d]``.
+    """
+    _check_slope_inputs(gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated)
+    d, lead = next_state_value_grad.shape[-1], tuple(next_state_value_grad.shape[:-1])
+    for name, t, shape in (
+        ("next_state_value_hessian", next_state_value_hessian, (*lead, d, d)),
+        ("reward_hessian", reward_hessian, (*lead, d, d)),
+        ("model_hessian", model_hessian, (*lead, d, d, d)),
+    ):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+    _check_finite(next_state_value_hessian=next_state_value_hessian, reward_hessian=reward_hessian,
+                  model_hessian=model_hessian)  # fmt: skip
+    if isinstance(lmbda, int | float) and lmbda == 0:  # one step: D = (1 − term) g, H̃ = (1 − term) G
+        live = (~terminated.bool()).to(reward_grad.dtype)
+        return _curvature_step(gamma, live * next_state_value_grad, live.unsqueeze(-1) * next_state_value_hessian,
+                               reward_grad, reward_hessian, model_jacobian, model_hessian)  # fmt: skip
+    if reward_grad.shape[time_dim] == 0:  # no steps: no targets
+        return torch.empty_like(reward_grad), torch.empty_like(reward_hessian)
+    # time to the front, then episode by episode, as _slope_recursion
+    t_dim = time_dim % (len(lead) + 1)
+    layout = _layout(done.movedim(t_dim, 0)[..., 0])
+    g, rho = (layout.pad(x.movedim(t_dim, 0)) for x in (next_state_value_grad, reward_grad))
+    second = (next_state_value_hessian, reward_hessian, model_jacobian, model_hessian)
+    G, rho2, jac, hess = (layout.pad(x.movedim(t_dim, 0)) for x in second)
+    cut = layout.pad(done.movedim(t_dim, 0)).bool() | layout.last_step
+    live = (~layout.pad(terminated.movedim(t_dim, 0)).bool()).to(g.dtype)
+    g, G = g * live, G * live.unsqueeze(-1)  # g_{t+1}, G_{t+1}; 0 after an ending
+    slopes, curvatures = [], []
+    carry_s, carry_h = torch.zeros_like(g[0]), torch.zeros_like(G[0])
+    for t in reversed(range(rho.shape[0])):
+        carry_s = torch.where(cut[t], g[t], carry_s)  # ∇̂_{t+1}, or g_{t+1} at a cut
+        carry_h = torch.where(cut[t].unsqueeze(-1), G[t], carry_h)
+        slope, curvature = _curvature_step(
+            gamma, (1 - lmbda) * g[t] + lmbda * carry_s, (1 - lmbda) * G[t] + lmbda * carry_h,
+            rho[t], rho2[t], jac[t], hess[t],
+        )  # fmt: skip
+        slopes.append(slope)
+        curvatures.append(curvature)
+        carry_s, carry_h = slope, curvature
+    back = (layout.unpad(torch.stack(x[::-1])).movedim(0, t_dim) for x in (slopes, curvatures))
+    return tuple(back)
+
+
+def _curvature_step(gamma, mixed_slope, mixed_hessian, rho, rho2, jac, hess):
+    """One step of :func:`td_lambda_curvature_estimate` from ``D_{t+1}`` ``[*, d]`` and
+    ``H̃_{t+1}`` ``[*, d, d]``: ``(ρ + γ D J, ∇²r̂ + γ [Jᵀ H̃ J + Σ_k D_k ∇²M_k])``."""
+    slope = rho + gamma * (mixed_slope.unsqueeze(-2) @ jac).squeeze(-2)
+    through = jac.mT @ mixed_hessian @ jac + torch.einsum("...k,...kij->...ij", mixed_slope, hess)
+    return slope, rho2 + gamma * through
 
 
 def _check_slope_inputs(gamma, lmbda, next_state_value_grad, reward_grad, model_jacobian, done, terminated) -> None:

@@ -23,6 +23,7 @@ from ebnn_rl.functional import _check_finite, check_angle_dims, checks_value, wr
 from ebnn_rl.models import action_index
 
 _FIELDS = ("states", "actions", "values", "slopes", "weights")
+_CURVATURE_FIELDS = ("curvatures", "curvature_weights")  # with curvature=True
 _FIT_CHUNK = 256  # queries per batched solve: their normal equations stay in cache
 
 
@@ -70,6 +71,13 @@ class LocalQuadraticQ(nn.Module):
         epsilon: ``ε`` of the distance weights, in squared scaled units.
         bounded: keep untrusted fits within their neighbours' values (:meth:`_bound`); ``False``
             gives the unbounded local regression, which under TD bootstrapping can diverge.
+        curvature: fit the quadratic term to curvature targets as well: each of the ``l``
+            nearest instances also carries a Hessian target ``Ĥ_i`` and weight ``u_i`` (``add`` and
+            ``set_targets`` take them), adding ``Σ_{i ≤ l} κ_i u_i ‖H − σσᵀ ⊙ Ĥ_i‖²_F`` to the fit
+            (``H`` is the quadratic's constant Hessian in scaled units). :meth:`evaluate_with_curvature`
+            then gives ``∂²Q/∂x² = H / σσᵀ`` beside values and gradients, and the value network
+            (:meth:`as_value_network`) writes it as ``action_value_hessian``. Every fit then goes
+            through the batched torch solve (the few-query numpy path is slopes only).
         cache_size: queries whose solved fits are kept for reuse while their neighbourhood is
             unchanged (:meth:`_fits`; 8,192 take about 60 MB at ``d = 4``, ``A = 5``, ``k = 20``,
             the least recently asked making room); 0 keeps none. The values are bitwise the same
@@ -89,6 +97,7 @@ class LocalQuadraticQ(nn.Module):
         angle_dims=(),
         epsilon: float = 1e-2,
         bounded: bool = True,
+        curvature: bool = False,
         cache_size: int = 8192,
     ):
         super().__init__()
@@ -107,7 +116,7 @@ class LocalQuadraticQ(nn.Module):
         self.obs_dim, self.num_actions = obs_dim, num_actions
         self.neighbours, self.inductive_neighbours = int(neighbours), int(inductive_neighbours)
         self.ridge, self.linear_ridge, self.epsilon = float(ridge), float(linear_ridge), float(epsilon)
-        self.bounded = bool(bounded)
+        self.bounded, self.curvature = bool(bounded), bool(curvature)
         self.angle_dims = angle_dims
         self.register_buffer("feature_scale", scale)
         is_angle = torch.zeros(obs_dim, dtype=torch.bool)
@@ -122,17 +131,27 @@ class LocalQuadraticQ(nn.Module):
         P = self._value_map.shape[-1]
         penalty = [torch.full((1,), 1e-9), torch.full((obs_dim,), linear_ridge), torch.full((P - 1 - obs_dim,), ridge)]
         self.register_buffer("_ridge", torch.cat(penalty).double(), persistent=False)  # on (c, b, H)
-        self.register_buffer("_leading", torch.eye(P, 1 + obs_dim, dtype=torch.float64), persistent=False)
+        # the rows of θ = (c, b, H) a fit returns: (c, b), and H too with curvature
+        self.register_buffer("_leading", torch.eye(P, P if curvature else 1 + obs_dim, dtype=torch.float64),
+                             persistent=False)  # fmt: skip
+        pairs = list(itertools.combinations_with_replacement(range(obs_dim), 2))
+        self.register_buffer("_pairs", torch.tensor(pairs).T.contiguous(), persistent=False)  # [2, P − 1 − d]: (j, k)
+        # ‖H − Ĥ‖²_F counts an off-diagonal pair twice
+        self.register_buffer("_pair_mult", torch.tensor([1.0 if j == k else 2.0 for j, k in pairs]).double(),
+                             persistent=False)  # fmt: skip
         self._cache = FitCache(cache_size)
         self._host_arrays = None  # _host()'s numpy views of the constants
-        for name in _FIELDS:  # the memory: buffers, so .to() moves it and state_dict() saves it
+        for name in self._fields():  # the memory: buffers, so .to() moves it and state_dict() saves it
             self.register_buffer(name, None)
         self.clear()
 
     # The fit's constants stay float64 whatever ``.to(dtype)`` / ``.float()`` asks: the fit is
     # solved in float64 (its quadratic features are ill-conditioned), and a cast would break it.
     _FLOAT64 = ("_period", "_inv_period", "_scale64", "_inv_scale", "_ridge", "_leading", "_value_map", "_slope_map",
-                "_slope_base")  # fmt: skip
+                "_slope_base", "_pair_mult")  # fmt: skip
+
+    def _fields(self) -> tuple[str, ...]:
+        return _FIELDS + _CURVATURE_FIELDS if self.curvature else _FIELDS
 
     def _apply(self, fn, recurse=True):
         super()._apply(fn, recurse)
@@ -157,6 +176,8 @@ class LocalQuadraticQ(nn.Module):
         self.states, self.slopes = torch.zeros(0, d, device=device), torch.zeros(0, d, device=device)
         self.actions = torch.zeros(0, dtype=torch.long, device=device)
         self.values, self.weights = torch.zeros(0, device=device), torch.zeros(0, device=device)
+        if self.curvature:
+            self.curvatures, self.curvature_weights = torch.zeros(0, d, d, device=device), torch.zeros(0, device=device)
         self._trees = self._table = self._grouped = None
         self._cache.clear()
 
@@ -167,14 +188,19 @@ class LocalQuadraticQ(nn.Module):
         """Instances per action ``[A]``."""
         return torch.bincount(self.actions, minlength=self.num_actions)
 
-    def add(self, observation, action, value_target, slope_target, slope_weight) -> None:
+    def add(
+        self, observation, action, value_target, slope_target, slope_weight, curvature_target=None,
+        curvature_weight=None,
+    ) -> None:  # fmt: skip
         """Stores instances: ``observation [*B, d]``, ``action`` one-hot ``[*B, A]`` or index
-        ``[*B]``, ``value_target [*B, 1]``, ``slope_target [*B, d]``, ``slope_weight [*B, 1]``."""
+        ``[*B]``, ``value_target [*B, 1]``, ``slope_target [*B, d]``, ``slope_weight [*B, 1]``;
+        with ``curvature``, ``curvature_target [*B, d, d]`` and ``curvature_weight [*B, 1]`` too."""
         lead = observation.shape[:-1]
         if observation.shape[-1:] != (self.obs_dim,):
             raise ValueError(f"observation must have last dim {self.obs_dim}, got {tuple(observation.shape)}")
         index = action_index(action, self.num_actions, lead).reshape(-1)
         values, slopes, weights = self._check_targets(value_target, slope_target, slope_weight, lead)
+        curvature = self._check_curvature(curvature_target, curvature_weight, lead)
         obs = observation.detach().to(self.states).reshape(-1, self.obs_dim)
         _check_finite(observation=obs)
         index = index.to(self.actions.device)
@@ -184,23 +210,53 @@ class LocalQuadraticQ(nn.Module):
         self.values = torch.cat([self.values, values])
         self.slopes = torch.cat([self.slopes, slopes])
         self.weights = torch.cat([self.weights, weights])
+        if curvature:
+            self.curvatures = torch.cat([self.curvatures, curvature[0]])
+            self.curvature_weights = torch.cat([self.curvature_weights, curvature[1]])
         self._trees = self._table = self._grouped = None
         if kept:  # the fits the new instances enter are dropped, the rest stay valid
             self._cache.added(obs, index, self._delta)
             self._checked()
 
-    def set_targets(self, value_target, slope_target, slope_weight) -> None:
+    def set_targets(
+        self, value_target, slope_target, slope_weight, curvature_target=None, curvature_weight=None
+    ) -> None:
         """Overwrites the targets of all stored instances at once, in the order they were added
         (experience replay re-targets them after every episode). The states do not change, so
         the neighbour index is kept."""
         kept, old = self._memory_kept(), self.weights
-        self.values, self.slopes, self.weights = self._check_targets(
-            value_target, slope_target, slope_weight, torch.Size([len(self)])
-        )
+        lead = torch.Size([len(self)])
+        self.values, self.slopes, self.weights = self._check_targets(value_target, slope_target, slope_weight, lead)
+        changed = self.weights != old
+        curvature = self._check_curvature(curvature_target, curvature_weight, lead)
+        if curvature:
+            changed = changed | (curvature[1] != self.curvature_weights)
+            self.curvatures, self.curvature_weights = curvature
         self._table = None
-        if kept:  # new targets leave the fits' operators as they are; new slope weights do not
-            self._cache.reweighted(self.weights != old, self.neighbours)
+        if kept:  # new targets leave the fits' operators as they are; new slope (curvature) weights do not
+            self._cache.reweighted(changed, self.neighbours)
             self._checked()
+
+    def _check_curvature(self, curvature_target, curvature_weight, lead):
+        """``(Ĥ [n, d, d], u [n])`` with ``curvature``, ``None`` without (which refuses them)."""
+        given = curvature_target is not None or curvature_weight is not None
+        if not self.curvature:
+            if given:
+                raise ValueError("curvature targets given to a LocalQuadraticQ built without curvature=True")
+            return None
+        d = self.obs_dim
+        got = {"curvature_target": curvature_target, "curvature_weight": curvature_weight}
+        want = {"curvature_target": (*lead, d, d), "curvature_weight": (*lead, 1)}
+        for name, tensor in got.items():
+            if tensor is None:
+                raise ValueError(f"a LocalQuadraticQ with curvature=True needs {name} {want[name]}")
+            if tuple(tensor.shape) != want[name]:
+                raise ValueError(f"{name} must have shape {want[name]}, got {tuple(tensor.shape)}")
+        _check_finite(**got)
+        if checks_value(curvature_weight) and (curvature_weight < 0).any():
+            raise ValueError("curvature_weight must be non-negative")
+        like = self.states
+        return curvature_target.detach().to(like).reshape(-1, d, d), curvature_weight.detach().to(like).reshape(-1)
 
     def _check_targets(self, value_target, slope_target, slope_weight, lead):
         want = {"value_target": (*lead, 1), "slope_target": (*lead, self.obs_dim), "slope_weight": (*lead, 1)}
@@ -220,7 +276,7 @@ class LocalQuadraticQ(nn.Module):
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # the memory's size is data, not architecture: take the saved instances whatever their number
-        for name in _FIELDS:
+        for name in self._fields():
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name], device=self.feature_scale.device))
         self._trees = self._table = self._grouped = None
@@ -239,33 +295,44 @@ class LocalQuadraticQ(nn.Module):
 
     # ---------------------------------------------------------------------------- evaluation
 
-    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(action_value [*B, A], action_value_grad [*B, A, d])``; see :meth:`evaluate`."""
-        return self.evaluate(observation)
+    def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(action_value [*B, A], action_value_grad [*B, A, d])``, and ``action_value_hessian
+        [*B, A, d, d]`` with ``curvature``; see :meth:`evaluate`."""
+        return self._evaluate(observation)
 
-    @torch.no_grad()
     def evaluate(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Action values ``Q(x, ·)`` ``[*B, A]`` and their state gradients ``[*B, A, d]`` (the fits'
         own ``b``), for every action; the local fits are solved as batched linear solves. An
         empty batch ``[0, d]`` gives ``[0, A]`` and ``[0, A, d]``."""
+        return self._evaluate(observation)[:2]
+
+    def evaluate_with_curvature(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`evaluate` and the fits' Hessians ``∂²Q/∂x² = H / σσᵀ`` ``[*B, A, d, d]`` (``curvature`` only)."""
+        if not self.curvature:
+            raise RuntimeError("evaluate_with_curvature needs a LocalQuadraticQ built with curvature=True")
+        return self._evaluate(observation)
+
+    @torch.no_grad()
+    def _evaluate(self, observation: torch.Tensor) -> tuple[torch.Tensor, ...]:
         if observation.shape[-1:] != (self.obs_dim,):
             raise ValueError(f"observation must have last dim {self.obs_dim}, got {tuple(observation.shape)}")
         if observation.device != self.states.device:
             raise ValueError(f"observation is on {observation.device}, the memory on {self.states.device}")
         lead, dtype = observation.shape[:-1], observation.dtype
         query = observation.detach().to(self.states).reshape(-1, self.obs_dim)
-        if len(self) and len(query) <= _small_fit.SMALL_BATCH and query.device.type == "cpu":
+        d, A = self.obs_dim, self.num_actions
+        if not self.curvature and len(self) and len(query) <= _small_fit.SMALL_BATCH and query.device.type == "cpu":
             fits = _small_fit.small_fits(self, query)  # a few queries: numpy is faster (refuses NaN queries too)
-            value, grad = (torch.from_numpy(t).to(query) for t in fits)
+            out = tuple(torch.from_numpy(t).to(query) for t in fits)
         else:
             coords = self._search_coordinates(query)  # on the host for the KD-tree; refuses NaN queries
             if len(self) and len(query):
-                value, grad = self._fits(query, coords)
-            else:  # an empty memory: every value and gradient is 0
-                value = query.new_zeros(len(query), self.num_actions)
-                grad = query.new_zeros(len(query), self.num_actions, self.obs_dim)
-        value, grad = value.reshape(*lead, self.num_actions), grad.reshape(*lead, self.num_actions, self.obs_dim)
-        return value.to(dtype), grad.to(dtype)
+                out = self._fits(query, coords)
+            else:  # an empty memory: every value, gradient (and Hessian) is 0
+                shapes = ((A,), (A, d), (A, d, d))[: 3 if self.curvature else 2]
+                out = tuple(query.new_zeros(len(query), *shape) for shape in shapes)
+        shapes = ((A,), (A, d), (A, d, d))
+        return tuple(t.reshape(*lead, *shape).to(dtype) for t, shape in zip(out, shapes))
 
     def action_values(self, observation: torch.Tensor) -> torch.Tensor:
         """``Q(x, ·)`` ``[*B, A]`` alone: the planners' ``action_values`` interface."""
@@ -287,8 +354,13 @@ class LocalQuadraticQ(nn.Module):
         fit gathers its neighbours once; rebuilt when the memory or its targets are replaced (also
         by assignment, ``.to()`` or in place: the table is kept with the tensors it was built from)."""
         fields = (self.states, self.values, self.slopes, self.weights)
+        if self.curvature:  # then the curvature targets (d·d) and weight
+            fields += (self.curvatures, self.curvature_weights)
         if self._table is None or not _unchanged(self._table[0], *fields):
-            packed = torch.cat([self.states, self.values[:, None], self.slopes, self.weights[:, None]], dim=-1).double()
+            columns = [self.states, self.values[:, None], self.slopes, self.weights[:, None]]
+            if self.curvature:
+                columns += [self.curvatures.flatten(1), self.curvature_weights[:, None]]
+            packed = torch.cat(columns, dim=-1).double()
             self._table = (_snapshot(*fields), packed)
         return self._table[1]
 
@@ -441,7 +513,7 @@ class LocalQuadraticQ(nn.Module):
         valid = neighbours >= 0  # [N, A, k]
         query = query.double()
         rows = self._packed().index_select(0, neighbours.clamp_min(0).view(-1))  # one gather, ~3x faster than []
-        states, _, _, weights = rows.view(n, A, k, -1).split([d, 1, d, 1], dim=-1)
+        states, _, _, weights = rows.view(n, A, k, -1)[..., : 2 * d + 2].split([d, 1, d, 1], dim=-1)
         delta = self._delta(states, query[:, None, None, :])  # δ_i [N, A, k, d]
         distance = delta.square().sum(-1)
         kernel = valid / (distance + self.epsilon)  # κ_i: the nearest count most
@@ -455,12 +527,19 @@ class LocalQuadraticQ(nn.Module):
         phi = torch.cat([torch.ones_like(outer[:, :1]), delta.view(-1, d), outer], dim=-1) @ self._value_map
         D = delta[..., :near, :].reshape(-1, d) @ self._slope_map + self._slope_base  # [N·A·l, d·P]
         X = torch.cat([phi.view(n, A, k, P), D.view(n, A, near * d, P)], dim=-2)  # [N, A, R, P]
-        Xr = X * torch.cat([value_w, slope_w], dim=-1).unsqueeze(-1)
+        row_w = torch.cat([value_w, slope_w], dim=-1)
+        if self.curvature:  # rows e_p (∂²q/∂δ_j∂δ_k = θ_p) of the l nearest, weights κ_i u_i (×2 off the diagonal)
+            u = rows.view(n, A, k, -1)[..., :near, -1].clamp_min(0) * valid[..., :near] * kernel[..., :near]
+            pq = P - 1 - d
+            e = torch.eye(P, dtype=X.dtype, device=X.device)[1 + d :]  # [pq, P]
+            X = torch.cat([X, e.expand(n, A, near, pq, P).reshape(n, A, near * pq, P)], dim=-2)
+            row_w = torch.cat([row_w, (u.unsqueeze(-1) * self._pair_mult).flatten(-2)], dim=-1)
+        Xr = X * row_w.unsqueeze(-1)
         M = Xr.mT @ X
         M.diagonal(dim1=-2, dim2=-1).add_(self._ridge)
         # (M⁻¹)[:, : 1 + d] by LU (measured faster than Cholesky for these 15 x 15 systems)
-        Z = torch.linalg.solve_ex(M, self._leading.expand(n, A, P, 1 + d))[0]
-        operator = (Xr @ Z).mT  # (M⁻¹ Xᵀ r)[: 1 + d], M symmetric
+        Z = torch.linalg.solve_ex(M, self._leading.expand(n, A, *self._leading.shape))[0]
+        operator = (Xr @ Z).mT  # (M⁻¹ Xᵀ r)[: 1 + d] (all of it with curvature), M symmetric
         reach = torch.where(valid.all(-1), distance[..., -1], torch.inf)
         return query, neighbours, operator, value_w > 0, trust.squeeze(-1), reach
 
@@ -472,24 +551,38 @@ class LocalQuadraticQ(nn.Module):
 
     def _combine(self, neighbours, operator, fitted, trust):
         """``(c, b) = S t`` with the neighbours' current targets ``t`` (:meth:`_solve`), bounded
-        (:meth:`_bound`): ``(c [N, A], b / σ [N, A, d])``."""
+        (:meth:`_bound`): ``(c [N, A], b / σ [N, A, d])``, and ``H / σσᵀ [N, A, d, d]`` with
+        ``curvature`` (bounded as ``b``: a clamped value is flat)."""
         d, near = self.obs_dim, self.neighbours
         n, A, k = neighbours.shape
         rows = self._packed().index_select(0, neighbours.clamp_min(0).view(-1)).view(n, A, k, -1)
         y, slopes = rows[..., d], rows[..., :near, d + 1 : 2 * d + 1]
-        t = torch.cat([y, (slopes * self._scale64).flatten(-2)], dim=-1)  # [N, A, R]
-        theta = (operator @ t.unsqueeze(-1)).squeeze(-1)  # [N, A, 1 + d]
-        value, grad = theta[..., 0], theta[..., 1:]
+        t = [y, (slopes * self._scale64).flatten(-2)]
+        j, kk = self._pairs
+        if self.curvature:  # σ_j σ_k Ĥ_jk of each pair, for the l nearest
+            curv = rows[..., :near, 2 * d + 2 : 2 * d + 2 + d * d].view(n, A, near, d, d)
+            t.append((curv[..., j, kk] * self._scale64[j] * self._scale64[kk]).flatten(-2))
+        theta = (operator @ torch.cat(t, dim=-1).unsqueeze(-1)).squeeze(-1)  # [N, A, 1 + d] (P with curvature)
+        value, grad = theta[..., 0], theta[..., 1 : 1 + d]
+        keep = torch.ones_like(value)
         if self.bounded:
-            value, grad = self._bound(value, grad, y, fitted, trust)
-        return value.to(self.states.dtype), (grad * self._inv_scale).to(self.states.dtype)
+            value, keep = self._bound(value, y, fitted, trust)
+        out = value.to(self.states.dtype), (grad * keep.unsqueeze(-1) * self._inv_scale).to(self.states.dtype)
+        if not self.curvature:
+            return out
+        hessian = theta.new_zeros(n, A, d, d)
+        hessian[..., j, kk] = theta[..., 1 + d :]
+        hessian[..., kk, j] = theta[..., 1 + d :]
+        hessian = hessian * keep[..., None, None] * self._inv_scale[:, None] * self._inv_scale
+        return (*out, hessian.to(self.states.dtype))
 
     @staticmethod
-    def _bound(value, grad, y, fitted, trust):
+    def _bound(value, y, fitted, trust):
         """``c' = w̄ c + (1 − w̄) clamp(c, min_i y_i, max_i y_i)`` over the values the fit used, and
-        ``b' = b (w̄ + (1 − w̄) [c inside])``, the derivative of what is returned (a clamped value is
-        flat). Untrusted (values-only) fits become averagers, whose value never leaves the range
-        of the values fitted (Gordon 1995), so re-targeting under ``max_a`` cannot run away;
+        the factor ``w̄ + (1 − w̄) [c inside]`` of its derivatives (``b' = b ·`` it, the derivative of
+        what is returned: a clamped value is flat). Untrusted (values-only) fits become averagers,
+        whose value never leaves the range of the values fitted (Gordon 1995), so re-targeting
+        under ``max_a`` cannot run away;
         trusted slopes keep the fit free to leave that range where they say so (exact recovery of
         a quadratic needs it)."""
         inf = torch.full_like(y, math.inf)
@@ -498,7 +591,7 @@ class LocalQuadraticQ(nn.Module):
         inside = (value >= low) & (value <= high)
         clamped = torch.where(any_fitted, torch.minimum(torch.maximum(value, low), high), value)
         keep = trust + (1 - trust) * (inside | ~any_fitted).to(value.dtype)
-        return trust * value + (1 - trust) * clamped, grad * keep.unsqueeze(-1)
+        return trust * value + (1 - trust) * clamped, keep
 
     def _design_maps(self) -> None:
         """The constant maps of :meth:`_solve`, as buffers: ``φ(δ) = [1, δ, δ ⊗ δ] Φ`` with
@@ -527,8 +620,9 @@ class LocalQuadraticQ(nn.Module):
     def as_value_network(self) -> TensorDictModule:
         """A TensorDict module writing ``action_value`` and ``action_value_grad`` from
         ``observation``: the value network of :class:`~ebnn_rl.estimators.TDLambdaSlopeEstimator`
-        (which then uses these gradients instead of autograd)."""
-        return TensorDictModule(self, in_keys=[keys.OBSERVATION], out_keys=[keys.ACTION_VALUE, keys.ACTION_VALUE_GRAD])
+        (which then uses these gradients instead of autograd); with ``curvature``, ``action_value_hessian`` too."""
+        out_keys = [keys.ACTION_VALUE, keys.ACTION_VALUE_GRAD] + ([keys.ACTION_VALUE_HESSIAN] if self.curvature else [])
+        return TensorDictModule(self, in_keys=[keys.OBSERVATION], out_keys=out_keys)
 
     def greedy_policy(self) -> TensorDictSequential:
         """The greedy policy in TorchRL's ``QValueModule`` convention: writes a one-hot
@@ -555,13 +649,21 @@ class LocalQuadraticReplay:
     in that order: the first ``len(q)`` must be the ones it holds already (their states are
     checked; anything else is refused) and the rest are added, so the neighbour index is rebuilt
     only when new transitions arrive. Returns ``episodes`` with the targets of the last sweep.
+
+    A ``LocalQuadraticQ(curvature=True)`` is given curvature targets as well (the episodes must
+    then hold the explainer's ``model_hessian`` and ``reward_hessian`` and the weighting's
+    ``curvature_weight``), each weighted by ``curvature_coef`` times its ``curvature_weight``.
     """
 
-    def __init__(self, q: LocalQuadraticQ, *, gamma: float = 0.8, lmbda: float = 0.7):
+    def __init__(self, q: LocalQuadraticQ, *, gamma: float = 0.8, lmbda: float = 0.7, curvature_coef: float = 1.0):
         if not isinstance(q, LocalQuadraticQ):
             raise TypeError(f"q must be a LocalQuadraticQ, got {type(q).__name__}")
-        self.q = q
-        self.estimator = TDLambdaSlopeEstimator(gamma=gamma, lmbda=lmbda, value_network=q.as_value_network())
+        if not (isinstance(curvature_coef, int | float) and 0 <= curvature_coef < math.inf):
+            raise ValueError(f"curvature_coef must be a non-negative number, got {curvature_coef!r}")
+        self.q, self.curvature_coef = q, float(curvature_coef)
+        self.estimator = TDLambdaSlopeEstimator(
+            gamma=gamma, lmbda=lmbda, value_network=q.as_value_network(), curvature=q.curvature
+        )
 
     def __call__(self, episodes, sweeps: int = 1):
         if episodes.ndim != 1:
@@ -577,6 +679,8 @@ class LocalQuadraticReplay:
         for _ in range(sweeps):
             self.estimator(episodes)  # targets under the current Q
             targets = (episodes[keys.VALUE_TARGET], episodes[keys.SLOPE_TARGET], episodes[keys.SLOPE_WEIGHT])
+            if self.q.curvature:
+                targets += (episodes[keys.CURVATURE_TARGET], self.curvature_coef * episodes[keys.CURVATURE_WEIGHT])
             old = len(self.q)
             if old:
                 self.q.set_targets(*(t[:old] for t in targets))

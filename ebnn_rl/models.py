@@ -16,7 +16,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from ebnn_rl.functional import check_angle_dims, checks_value, wrap_angle
+from ebnn_rl.functional import check_angle_dims, checks_value, model_curvature_explanation, wrap_angle
 from ebnn_rl.io import atomic_write
 
 _FORMAT = "ebnn_rl.ActionModels"
@@ -268,6 +268,47 @@ class ActionModels(nn.Module):
             jac.reshape(*lead, d, d),
             tangent[:, :, d].reshape(*lead, d),
         )
+
+    @torch.no_grad()
+    def explain_curvature(self, observation: torch.Tensor, action: torch.Tensor):
+        """E1 with second derivatives: :meth:`explain`'s ``(ŝ', r̂, J, ρ)`` and
+        ``∇²M [*B, d, d, d]`` (``[..., k, i, j] = ∂²ŝ'_k/∂s_i∂s_j``) and ``∇²r̂ [*B, d, d]``.
+
+        One hidden layer (the paper's networks) in closed form: with ``z = W₀ᵀ x(s) + b₀``,
+        ``h = tanh z``, ``g = 1 − h²`` and outputs ``W₁ᵀ h + b₁``,
+
+            ``∂²out_o/∂s_i∂s_j = Σ_h W₁[h, o] (−2 h_h g_h ∂_i z_h ∂_j z_h + g_h ∂²_{ij} z_h)``,
+
+        where ``∂_j z = slope_j W₀[j] + cos_j S[j]`` (:meth:`_one_hidden_layer`) and the encoding's
+        second derivative is diagonal and lives on the angles only (``∂²cos θ/∂θ² = −cos θ``,
+        ``∂² sin θ/∂θ² = −sin θ``). ``ŝ' = s + Δ(s)`` and the wrap are linear, so ``∇²ŝ' = ∇²Δ``.
+        Deeper networks by ``torch.func`` (:func:`~ebnn_rl.functional.model_curvature_explanation`).
+        Tested against both. No gradient flows into the models.
+        """
+        if len(self.hidden) != 1:
+            return model_curvature_explanation(self, observation, action)
+        next_obs, reward, jac, rho = self.explain(observation, action)
+        obs, index, lead = self._flat(observation.detach(), action)
+        d = self.obs_dim
+        (w0, b0), (w1, _) = self._layers(denormalise=True)
+        sine_rows = torch.zeros_like(w0[:, :d])
+        sine_rows[:, list(self.angle_dims)] = w0[:, d:]
+        second = obs.new_empty(len(obs), d + 1, d, d)
+        for a in range(self.num_actions):
+            rows = torch.nonzero(index == a).squeeze(-1)
+            if not len(rows):
+                continue
+            x = obs[rows]
+            hidden = torch.tanh(torch.addmm(b0[a], self.encode(x), w0[a]))
+            g = 1 - hidden.square()
+            slope, cos = self._encoding_slopes(x)  # [n, d, 1] each
+            dz = slope * w0[a, :d] + cos * sine_rows[a]  # [n, d, H]: ∂z/∂s_j
+            # ∂²z/∂s_j²: the cosine input's −cos θ and the sine input's −sin θ (0 for a distance)
+            d2z = torch.where(self.angle_mask, -x.cos(), 0.0).unsqueeze(-1) * w0[a, :d]
+            d2z = d2z + torch.where(self.angle_mask, -x.sin(), 0.0).unsqueeze(-1) * sine_rows[a]
+            cross = torch.einsum("nh,nih,njh,ho->noij", -2 * hidden * g, dz, dz, w1[a])
+            second[rows] = cross + torch.diag_embed(torch.einsum("nh,njh,ho->noj", g, d2z, w1[a]))
+        return (next_obs, reward, jac, rho, second[:, :d].reshape(*lead, d, d, d), second[:, d].reshape(*lead, d, d))
 
     # ----------------------------------------------------------------------------------- fitting
 

@@ -58,11 +58,18 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         delay_value: keep target parameters (for ``SoftUpdate`` / ``HardUpdate``).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` (per-step losses).
         input_gradient: how ``∂Q/∂s`` is taken: ``"auto"``, ``"backward"`` or ``"forward"``.
+        curvature_coef: ``κ`` of an optional curvature loss (off at 0, the default),
+            ``κ · mean_t u_t ‖∇²Q(s, a_t) v_t − Ĥ_t v_t‖²`` with ``v_t ~ N(0, I)`` drawn afresh each
+            call (so the mean of ``‖A v‖²`` is ``‖A‖²_F``: the Hessian is fitted along random
+            directions, one Hessian-vector product per step, never the whole Hessian), ``Ĥ_t`` the
+            estimator's ``curvature_target`` and ``u_t`` the ``curvature_weight`` (``C_t²``,
+            :class:`~ebnn_rl.transforms.AccuracyWeighting`; 1 with ``"uniform"``). Needs slopes.
 
     ``forward`` returns ``loss_value``, ``loss_slope`` (the total loss is their sum, TorchRL's
     idiom: ``sum(v for k, v in out.items() if k.startswith("loss_"))``) and the diagnostics
     ``value_error`` (mean squared value error), ``slope_error`` (mean squared slope error,
-    unweighted) and ``slope_weight`` (mean ``C_t``). Importance weights
+    unweighted) and ``slope_weight`` (mean ``C_t``); with ``curvature_coef`` also ``loss_curvature``
+    and ``curvature_error`` (mean ``‖(∇²Q − Ĥ) v‖²``, unweighted). Importance weights
     (``"priority_weight"``, as TorchRL's prioritized samplers write them) weight both losses'
     means; the priority written back (``"td_error"``) is each step's own loss,
     ``(Q − Q̂)² + β C_t ‖∂Q/∂s − ∇̂‖²`` (``DQNLoss``'s squared TD error when slopes are off).
@@ -78,6 +85,10 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         value_target: NestedKey = keys.VALUE_TARGET
         slope_target: NestedKey = keys.SLOPE_TARGET
         slope_weight: NestedKey = keys.SLOPE_WEIGHT
+        curvature_target: NestedKey = keys.CURVATURE_TARGET
+        curvature_weight: NestedKey = keys.CURVATURE_WEIGHT
+        model_hessian: NestedKey = keys.MODEL_HESSIAN
+        reward_hessian: NestedKey = keys.REWARD_HESSIAN
         reward: NestedKey = keys.REWARD
         done: NestedKey = keys.DONE
         terminated: NestedKey = keys.TERMINATED
@@ -89,8 +100,7 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
 
     default_keys = _AcceptedKeys
     default_value_estimator = TDLambdaSlopeEstimator
-    _schedulable_buffers = frozenset({"slope_coef"})
-    out_keys = ("loss_value", "loss_slope", "value_error", "slope_error", "slope_weight")
+    _schedulable_buffers = frozenset({"slope_coef", "curvature_coef"})
 
     value_network: TensorDictModule
     value_network_params: TensorDictBase
@@ -106,10 +116,14 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         delay_value: bool = True,
         reduction: str = "mean",
         input_gradient: str = "auto",
+        curvature_coef: float = 0.0,
     ):
         if weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
         slope_coef = _checks.coefficient("slope_coef", slope_coef)
+        curvature_coef = _checks.coefficient("curvature_coef", curvature_coef)
+        if curvature_coef and weighting == "none":
+            raise ValueError("curvature_coef needs slopes: weighting='none' uses no explanation")
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
         if input_gradient not in _INPUT_GRADIENTS:
@@ -124,6 +138,8 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         self.delay_value = delay_value
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
         self.register_coeff_buffer("slope_coef", float(slope_coef))
+        self.register_coeff_buffer("curvature_coef", float(curvature_coef))
+        self.curvature = bool(curvature_coef)  # fixed at construction: it decides the keys read and written
         self.weighting = weighting
         self.reduction = reduction
         self.input_gradient = input_gradient
@@ -160,6 +176,8 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             else:
                 hp = {"gamma": PAPER_GAMMA, "lmbda": PAPER_LMBDA, "value_network": self.value_network, **hyperparams}
                 hp.setdefault("slopes", self.weighting != "none")
+                if self.curvature and issubclass(cls, TDLambdaSlopeEstimator):
+                    hp.setdefault("curvature", True)
                 self._value_estimator = cls(**hp)
         self.value_type = type(self._value_estimator)
         self._forward_value_estimator_keys()
@@ -181,7 +199,14 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             ins += [k.model_jacobian, k.reward_gradient]
         if self.weighting == "lob":
             ins.append(k.slope_weight)
+        if self.curvature:
+            ins += [k.model_hessian, k.reward_hessian] + ([k.curvature_weight] if self.weighting == "lob" else [])
         return ins
+
+    @property
+    def out_keys(self):
+        out = ("loss_value", "loss_slope", "value_error", "slope_error", "slope_weight")
+        return (*out, "loss_curvature", "curvature_error") if self.curvature else out
 
     # ---------------------------------------------------------------------------- the loss
 
@@ -195,6 +220,7 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         use_slopes = self.weighting != "none"
         value_target = self._get(data, k.value_target).detach()
         slope_target = self._get(data, k.slope_target).detach() if use_slopes else None
+        curvature_target = self._get(data, k.curvature_target).detach() if self.curvature else None
         action = self._get(data, k.action)
         observation = self._get(data, k.observation).detach()
         F._check_finite(**{repr(k.observation): observation})
@@ -202,9 +228,9 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             observation = observation.requires_grad_(True)
         # ∂Q/∂s needs autograd even when the caller evaluates under no_grad
         with torch.set_grad_enabled(use_slopes or torch.is_grad_enabled()):
-            result, priority = self._losses(data, observation, action, value_target, slope_target)
+            result, priority = self._losses(data, observation, action, value_target, slope_target, curvature_target)
         tensordict.set(k.priority, priority.to(tensordict.device) if tensordict.device else priority)
-        for name in ("value_error", "slope_error", "slope_weight"):
+        for name in ("value_error", "slope_error", "slope_weight") + (("curvature_error",) if self.curvature else ()):
             result[name] = self._reduce_loss(result[name], data, reduction="mean")
         return TensorDict(result, batch_size=[])
 
@@ -213,7 +239,7 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             return not torch.compiler.is_compiling()
         return self.input_gradient == "backward"
 
-    def _losses(self, data, observation, action, value_target, slope_target):
+    def _losses(self, data, observation, action, value_target, slope_target, curvature_target=None):
         k = self.tensor_keys
         in_key, out_key = network_keys(self.value_network, k.observation, k.action_value)
 
@@ -225,14 +251,22 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             return self._chosen(out.get(out_key), action, valid)
 
         weights = self._maybe_get_priority_weight(data)
+        direction = torch.randn_like(observation) if curvature_target is not None else None  # v_t
+        curved = None
         with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
             if slope_target is None:
                 chosen, slope = chosen_value(observation), None
             elif self._backward_slopes():
                 chosen = chosen_value(observation)
                 (slope,) = torch.autograd.grad(chosen.sum(), observation, create_graph=True)  # ∂Q(s, a_t)/∂s
+                if direction is not None:  # ∇²Q v = ∂(∇Q · v)/∂s (0 for a Q linear in s: materialised)
+                    (curved,) = torch.autograd.grad((slope * direction).sum(), observation, create_graph=True,
+                                                    allow_unused=True, materialize_grads=True)  # fmt: skip
             else:
                 chosen, slope = F.input_gradient(chosen_value, observation)
+                if direction is not None:  # ∇²Q v: the forward-mode derivative of ∇Q along v
+                    grad_along = lambda s: F.input_gradient(chosen_value, s)[1]  # noqa: E731
+                    curved = torch.func.jvp(grad_along, (observation,), (direction,))[1]
         value_sq = (chosen - value_target).square().squeeze(-1)
         result = {"loss_value": self._reduce_loss(value_sq, data, weights=weights), "value_error": value_sq.detach()}
         if slope is None:
@@ -245,7 +279,14 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         result["loss_slope"] = self.slope_coef * self._reduce_loss(weight * slope_sq, data, weights=weights)
         result["slope_error"] = slope_sq.detach()
         result["slope_weight"] = weight.detach()
-        return result, (value_sq + self.slope_coef * weight * slope_sq).detach().unsqueeze(-1)
+        priority = value_sq + self.slope_coef * weight * slope_sq
+        if curved is not None:
+            curved_sq = (curved - (curvature_target @ direction.unsqueeze(-1)).squeeze(-1)).square().sum(-1)
+            u = self._curvature_weight(data, curved_sq)
+            result["loss_curvature"] = self.curvature_coef * self._reduce_loss(u * curved_sq, data, weights=weights)
+            result["curvature_error"] = curved_sq.detach()
+            priority = priority + self.curvature_coef * u * curved_sq
+        return result, priority.detach().unsqueeze(-1)
 
     def _chosen(self, action_value: torch.Tensor, action: torch.Tensor, valid=None) -> torch.Tensor:
         """``Q(s_t, a_t)`` ``[*B, 1]`` for one-hot ``[*B, A]`` or index ``[*B]`` / ``[*B, 1]`` actions
@@ -271,6 +312,13 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
         if self.weighting == "uniform":
             return torch.ones_like(like)
         key = self.tensor_keys.slope_weight
+        weight = _checks.unit_interval(key, self._get(tensordict, key), like.numel())
+        return weight.reshape(like.shape).to(like.dtype)
+
+    def _curvature_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
+        if self.weighting == "uniform":
+            return torch.ones_like(like)
+        key = self.tensor_keys.curvature_weight
         weight = _checks.unit_interval(key, self._get(tensordict, key), like.numel())
         return weight.reshape(like.shape).to(like.dtype)
 

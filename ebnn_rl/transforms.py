@@ -7,6 +7,7 @@ Both are thin: they move tensordict keys and call :mod:`ebnn_rl.functional` and
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import torch
 from tensordict import TensorDictBase
@@ -97,6 +98,11 @@ class ModelJacobianExplainer(_KeyedTransform):
         reward_scale: ``σ_r``.
         angle_dims: state entries that are angles, differenced on the circle in ``e_t``; by
             default an ``ActionModels``' own (none for another model).
+        curvature: also write the models' second derivatives at ``s_t``, ``∇²M_t``
+            (``("ebnn", "model_hessian")`` ``[*B, d, d, d]``, ``[..., k, i, j] = ∂²ŝ'_k/∂s_i∂s_j``)
+            and ``∇²r̂_t`` (``("ebnn", "reward_hessian")`` ``[*B, d, d]``), which curvature targets
+            need (:func:`ebnn_rl.functional.td_lambda_curvature_estimate`): closed form for an
+            ``ActionModels`` of one hidden layer, ``torch.func`` otherwise.
     """
 
     @dataclasses.dataclass
@@ -109,6 +115,8 @@ class ModelJacobianExplainer(_KeyedTransform):
         model_jacobian: NestedKey = keys.MODEL_JACOBIAN
         reward_gradient: NestedKey = keys.REWARD_GRADIENT
         accuracy: NestedKey = keys.ACCURACY
+        model_hessian: NestedKey = keys.MODEL_HESSIAN
+        reward_hessian: NestedKey = keys.REWARD_HESSIAN
 
     def __init__(
         self,
@@ -118,8 +126,10 @@ class ModelJacobianExplainer(_KeyedTransform):
         state_scale: float | torch.Tensor = 1.0,
         reward_scale: float = 1.0,
         angle_dims=None,
+        curvature: bool = False,
     ):
         super().__init__()
+        self.curvature = bool(curvature)
         if not callable(action_models):
             raise TypeError(
                 "action_models must be an ActionModels or a model(observation, action) -> (next_observation, "
@@ -147,6 +157,8 @@ class ModelJacobianExplainer(_KeyedTransform):
         k = self.tensor_keys
         self.in_keys = [k.observation, k.action, ("next", k.observation), ("next", k.reward)]
         self.out_keys = [k.predicted_observation, k.predicted_reward, k.model_jacobian, k.reward_gradient, k.accuracy]
+        if self.curvature:
+            self.out_keys += [k.model_hessian, k.reward_hessian]
 
     def _dtype(self, observation: torch.Tensor) -> torch.dtype:
         if isinstance(self.action_models, ActionModels | StateActionModel):
@@ -159,12 +171,16 @@ class ModelJacobianExplainer(_KeyedTransform):
         dtype = self._dtype(observation)
         observation, next_observation, reward = (x.to(dtype) for x in (observation, next_observation, reward))
         F._check_finite(observation=observation, next_observation=next_observation, reward=reward)
-        if isinstance(self.action_models, ActionModels):
-            pred_obs, pred_rew, jac, rho = self.action_models.explain(observation, action)
+        own = isinstance(self.action_models, ActionModels)
+        if self.curvature:
+            explain = self.action_models.explain_curvature if own else partial(F.model_curvature_explanation,
+                                                                                self.action_models)  # fmt: skip
+            pred_obs, pred_rew, jac, rho, *second = explain(observation, action)
         else:
-            pred_obs, pred_rew, jac, rho = F.model_explanation(self.action_models, observation, action)
+            explain = self.action_models.explain if own else partial(F.model_explanation, self.action_models)
+            (pred_obs, pred_rew, jac, rho), second = explain(observation, action), []
         accuracy = self._accuracy(pred_obs, pred_rew, next_observation, reward)
-        return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy)))
+        return dict(zip(self.out_keys, (pred_obs, pred_rew, jac, rho, accuracy, *second)))
 
     def _check_angle_dims(self, observation: torch.Tensor) -> None:
         """``angle_dims`` must index the observation's entries (a generic model's are unknown until now)."""
@@ -199,7 +215,7 @@ class ModelJacobianExplainer(_KeyedTransform):
     def _placeholders(self, observation: torch.Tensor, action: torch.Tensor) -> dict[NestedKey, torch.Tensor]:
         """``ŝ = s``, ``c = 0`` and zeros, for steps with no transition to explain."""
         dtype, d, lead = self._dtype(observation), observation.shape[-1], observation.shape[:-1]
-        shapes = ((d,), (1,), (d, d), (d,), (1,))
+        shapes = ((d,), (1,), (d, d), (d,), (1,), (d, d, d), (d, d))
         out = {key: observation.new_zeros(*lead, *shape, dtype=dtype) for key, shape in zip(self.out_keys, shapes)}
         out[self.tensor_keys.predicted_observation] = observation.to(dtype).clone()
         return out
@@ -233,6 +249,11 @@ class StateActionExplainer(ModelJacobianExplainer):
         reward_action_gradient: NestedKey = keys.REWARD_ACTION_GRADIENT
 
     def __init__(self, action_models, **kwargs):
+        if kwargs.get("curvature"):
+            raise NotImplementedError(
+                "curvature targets are built for discrete actions (ModelJacobianExplainer); real-valued actions "
+                "would need the mixed state-action second derivatives too"
+            )
         if isinstance(action_models, ActionModels):
             raise TypeError(
                 "ActionModels is a theory of discrete actions (one network each): its slopes with respect to a "
@@ -288,6 +309,12 @@ class AccuracyWeighting(_KeyedTransform):
     last step is not the end of an episode (a sampled slice, a batch cut by
     ``frames_per_batch``) is refused: the product would stop at the end of the data, not of
     the episode. Not inside an env. ``"uniform"`` and ``"none"`` need no future and run anywhere.
+
+    With ``curvature``, also the curvature targets' weight ``C_t^p`` (``("ebnn", "curvature_weight")``,
+    ``p = curvature_power``; 1 and 0 for ``"uniform"`` and ``"none"``). ``p = 2`` by default: a
+    curvature target uses each step's model twice where the slope uses it once (``Jᵀ H̃ J``, and
+    the model's second derivative, which a fitted network gets less right than its first), so
+    if ``C_t`` is the trust of a chain of single uses, ``C_t²`` is that of the curvature's.
     """
 
     @dataclasses.dataclass
@@ -295,20 +322,30 @@ class AccuracyWeighting(_KeyedTransform):
         accuracy: NestedKey = keys.ACCURACY
         done: NestedKey = keys.DONE
         slope_weight: NestedKey = keys.SLOPE_WEIGHT
+        curvature_weight: NestedKey = keys.CURVATURE_WEIGHT
 
-    def __init__(self, mode: str = "lob"):
+    def __init__(self, mode: str = "lob", *, curvature: bool = False, curvature_power: float = 2.0):
         super().__init__()
         if mode not in WEIGHTINGS:
             raise ValueError(f"mode must be one of {WEIGHTINGS}, got {mode!r}")
-        self.mode = mode
+        if not (isinstance(curvature_power, int | float) and 0 < curvature_power < float("inf")):
+            raise ValueError(f"curvature_power must be a positive number, got {curvature_power!r}")
+        self.mode, self.curvature, self.curvature_power = mode, bool(curvature), float(curvature_power)
         self._init_keys()
 
     def _sync_keys(self) -> None:
         k = self.tensor_keys
         self.in_keys = [k.accuracy, ("next", k.done)]
-        self.out_keys = [k.slope_weight]
+        self.out_keys = [k.slope_weight, k.curvature_weight] if self.curvature else [k.slope_weight]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self._weights(tensordict)
+        if self.curvature:  # C_t^p: 1 and 0 stay 1 and 0
+            k = self.tensor_keys
+            tensordict.set(k.curvature_weight, tensordict.get(k.slope_weight).pow(self.curvature_power))
+        return tensordict
+
+    def _weights(self, tensordict: TensorDictBase) -> TensorDictBase:
         k = self.tensor_keys
         if self.mode != "lob":  # constant weights need no explanation (its dtype where there is one)
             done, accuracy = self._get(tensordict, ("next", k.done)), tensordict.get(k.accuracy, None)

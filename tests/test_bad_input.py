@@ -364,6 +364,58 @@ def _ebnn_loss_cases() -> None:
         NotImplementedError, "GAE")  # fmt: skip
 
 
+# ---------------------------------------------------------------------- curvature targets
+
+
+def curved_episode(T=6, d=4) -> TensorDict:
+    td = episode(T, d)
+    g = torch.Generator().manual_seed(1)
+    td[keys.MODEL_HESSIAN] = torch.randn(T, d, d, d, generator=g)
+    td[keys.REWARD_HESSIAN] = torch.randn(T, d, d, generator=g)
+    td[keys.CURVATURE_WEIGHT] = td[keys.SLOPE_WEIGHT].square()
+    return td
+
+
+def _curvature_cases() -> None:
+    T = 6
+    edits = {
+        "NaN model_hessian": (setter(keys.MODEL_HESSIAN, nan_at), ValueError, "model_hessian"),
+        "inf reward_hessian": (setter(keys.REWARD_HESSIAN, inf_at), ValueError, "reward_hessian"),
+        "model_hessian [T, d, d]": (
+            lambda td: td.set(keys.MODEL_HESSIAN, torch.zeros(T, 4, 4)),
+            ValueError,
+            "model_hessian",
+        ),
+        "no reward_hessian": (lambda td: td.del_(keys.REWARD_HESSIAN), KeyError, "reward_hessian"),
+        "no curvature_weight": (lambda td: td.del_(keys.CURVATURE_WEIGHT), KeyError, "curvature_weight"),
+        "negative curvature_weight": (setter(keys.CURVATURE_WEIGHT, lambda w: w - 2), ValueError, "curvature_weight"),
+        "NaN curvature_weight": (setter(keys.CURVATURE_WEIGHT, nan_at), ValueError, "curvature_weight"),
+    }
+    for what, (edit, error, match) in edits.items():
+
+        def call(edit=edit):
+            td = curved_episode()
+            edit(td)
+            return discrete_loss(curvature_coef=0.1)(td)
+
+        add(f"EBNNLoss(curvature_coef=0.1): {what}", call, error, match)
+    for label, value in BAD_NUMBERS.items():
+        add(f"EBNNLoss(curvature_coef={label})", lambda v=value: discrete_loss(curvature_coef=v),
+            (ValueError, TypeError), "curvature_coef")  # fmt: skip
+    add("EBNNLoss(curvature_coef=0.1, weighting='none')",
+        lambda: discrete_loss(curvature_coef=0.1, weighting="none"), ValueError, "curvature_coef")  # fmt: skip
+    for label, value in (("0", 0), ("-1", -1.0), ("inf", INF), ("'2'", "2")):
+        add(f"AccuracyWeighting(curvature_power={label})",
+            lambda v=value: AccuracyWeighting("lob", curvature=True, curvature_power=v), ValueError,
+            "curvature_power")  # fmt: skip
+    add("TDLambdaSlopeEstimator(slopes=False, curvature=True)",
+        lambda: TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=nn.Linear(4, 5), slopes=False,
+                                       curvature=True), ValueError, "curvature")  # fmt: skip
+    add("StateActionExplainer(curvature=True)",
+        lambda: StateActionExplainer(StateActionModel(D, M), max_prediction_error=1.0, curvature=True),
+        NotImplementedError, "curvature")  # fmt: skip
+
+
 # -------------------------------------------------------------------------- the estimator
 
 
@@ -778,6 +830,7 @@ def _all_cases() -> dict:
         _continuous_cases()
         _mage_model_cases()
         _ebnn_loss_cases()
+        _curvature_cases()
         _estimator_cases()
         _discrete_cases()
         _state_action_model_cases()

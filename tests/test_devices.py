@@ -153,6 +153,37 @@ def test_explainer_estimator_and_loss_run_under_torch_compile():
                 torch.testing.assert_close(a, b)
 
 
+def test_curvature_targets_and_loss_run_under_torch_compile(monkeypatch):
+    """Compiled, the bootstrap's Hessian and the loss's Hessian-vector product are taken by forward
+    mode (no double backward under aot_autograd): the same numbers and gradients as eager's."""
+    torch._dynamo.reset()
+    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)  # the loss's v_t: eager's draws
+    explainer = ModelJacobianExplainer(ActionModels(4, 5, 12, angle_dims=(1, 3)), max_prediction_error=1.0,
+                                       curvature=True)  # fmt: skip
+    td = AccuracyWeighting("lob", curvature=True)(explainer(episode()))
+    td[keys.CURVATURE_WEIGHT] = torch.ones_like(td[keys.CURVATURE_WEIGHT])  # trusted: the loss is not 0
+    estimator = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net(), curvature=True)
+    for got, want in zip(torch.compile(estimator.estimate, fullgraph=True)(td), estimator.estimate(td)):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+    estimator(td)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(AngleEncoding(4, (1, 3)), torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Linear(16, 5))
+    loss = EBNNLoss(net, delay_value=False, curvature_coef=0.1)
+    loss.make_value_estimator(PrecomputedTargets())
+    results = []
+    for fn in (torch.compile(loss, fullgraph=True), loss):  # inductor, then eager
+        torch.manual_seed(1)
+        out = fn(td.clone())
+        loss.zero_grad()
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        results.append((out["loss_curvature"].detach(), [p.grad.clone() for p in loss.parameters()]))
+    (compiled, compiled_grads), (eager, eager_grads) = results
+    assert eager > 0
+    torch.testing.assert_close(compiled, eager)
+    for a, b in zip(compiled_grads, eager_grads):
+        torch.testing.assert_close(a, b)
+
+
 DEVICES = ["cpu", *(["cuda"] if torch.cuda.is_available() else [])]
 
 

@@ -172,3 +172,66 @@ def test_a_loaded_lambda_is_the_one_used():
     want = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net()).estimate(td.clone())
     for got, expected in zip(td0.estimate(td.clone()), want):
         torch.testing.assert_close(got, expected)
+
+
+# --------------------------------------------------------------------------------- curvature
+
+
+def curved(td, seed=1):
+    gen = torch.Generator().manual_seed(seed)
+    lead = tuple(td.shape)
+    td[keys.MODEL_HESSIAN] = torch.randn(*lead, 4, 4, 4, generator=gen) * 0.3
+    td[keys.REWARD_HESSIAN] = torch.randn(*lead, 4, 4, generator=gen)
+    return td
+
+
+def test_curvature_targets_match_the_math_with_autograd_hessians():
+    net, td = q_net(), curved(trajectories())
+    est = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=net, curvature=True)
+    est(td)
+    nxt = td["next"]
+    s = nxt["observation"]
+    best = net(s).argmax(-1)
+    G = torch.stack([torch.autograd.functional.hessian(lambda x, b=b: net(x)[b], x)
+                     for x, b in zip(s.reshape(-1, 4), best.reshape(-1))]).reshape(*s.shape, 4)  # fmt: skip
+    x = s.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(net(x).max(-1).values.sum(), x)
+    _, curvature = F.td_lambda_curvature_estimate(0.8, 0.7, g, G, td[keys.REWARD_GRADIENT], td[keys.REWARD_HESSIAN],
+                                                      td[keys.MODEL_JACOBIAN], td[keys.MODEL_HESSIAN], nxt["done"],
+                                                      nxt["terminated"])  # fmt: skip
+    torch.testing.assert_close(td[keys.CURVATURE_TARGET], curvature, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(td[keys.SLOPE_TARGET], reference(td, net)[1])
+    assert keys.MODEL_HESSIAN in est.in_keys and keys.CURVATURE_TARGET in est.out_keys
+
+
+def test_curvature_targets_from_a_local_quadratic_q_use_its_own_hessians():
+    from ebnn_rl.instance_q import LocalQuadraticQ
+
+    gen = torch.Generator().manual_seed(3)
+    q = LocalQuadraticQ(4, 5, curvature=True)
+    n = 80
+    curvature = torch.randn(n, 4, 4, generator=gen)
+    q.add(torch.randn(n, 4, generator=gen), torch.randint(0, 5, (n,), generator=gen), torch.randn(n, 1, generator=gen),
+          torch.randn(n, 4, generator=gen), torch.ones(n, 1), curvature + curvature.mT, torch.ones(n, 1))  # fmt: skip
+    td = curved(trajectories())
+    TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q.as_value_network(), curvature=True)(td)
+    value, grad, hessian = q.evaluate_with_curvature(td["next", "observation"])
+    best = value.argmax(-1)
+
+    def pick(t):  # the greedy action's entry of [B, T, A, ...]
+        index = best.reshape(*best.shape, *[1] * (t.ndim - 2))
+        return t.gather(2, index.expand(*best.shape, 1, *t.shape[3:])).squeeze(2)
+
+    nxt = td["next"]
+    _, expected = F.td_lambda_curvature_estimate(0.8, 0.7, pick(grad), pick(hessian), td[keys.REWARD_GRADIENT],
+                                                 td[keys.REWARD_HESSIAN], td[keys.MODEL_JACOBIAN],
+                                                 td[keys.MODEL_HESSIAN], nxt["done"], nxt["terminated"])  # fmt: skip
+    torch.testing.assert_close(td[keys.CURVATURE_TARGET], expected)
+
+
+def test_curvature_needs_slopes_and_the_explanations_hessians():
+    with pytest.raises(ValueError, match="curvature=True needs slopes=True"):
+        TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net(), slopes=False, curvature=True)
+    est = TDLambdaSlopeEstimator(gamma=0.8, lmbda=0.7, value_network=q_net(), curvature=True)
+    with pytest.raises(KeyError, match="model_hessian"):
+        est(trajectories())

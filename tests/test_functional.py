@@ -6,7 +6,7 @@ import math
 
 import pytest
 import torch
-from _jacobians import assert_explains_like_jacrev
+from _jacobians import assert_explains_like_jacrev, assert_second_derivatives_like_autograd
 from torchrl.objectives.value.functional import td_lambda_return_estimate
 
 from ebnn_rl import functional as F
@@ -535,3 +535,143 @@ def test_action_slope_bad_input_names_the_argument():
         F.td_lambda_action_slope_estimate(GAMMA, LMBDA, g, rho, torch.ones(2, 2), jac, torch.ones(3, 2, 2), done, done)
     with pytest.raises(ValueError, match="action must be a real-valued"):
         F.state_action_explanation(lambda s, a: (s, s[..., :1]), torch.ones(3, 2), torch.ones(3, dtype=torch.long))
+
+
+# ------------------------------------------------------------------ curvature (E5 differentiated)
+# A two-step episode, d = 1, worked by hand: γ = λ = 0.5; step 0: ρ = 1, r̂'' = 2, J = 2, M'' = 3;
+# step 1: ρ = 0.5, r̂'' = 1, J = 1, M'' = −1; the bootstrap g = 4, G = 2 at s_1 and g = 1, G = −2 at s_2.
+# Cut end: D_2 = 1, H̃_2 = −2, so ∇̂_1 = 0.5 + 0.5·1·1 = 1, Ĥ_1 = 1 + 0.5 (1·(−2)·1 + 1·(−1)) = −0.5;
+# D_1 = 0.5·4 + 0.5·1 = 2.5, H̃_1 = 0.5·2 + 0.5·(−0.5) = 0.75, so ∇̂_0 = 1 + 0.5·2.5·2 = 3.5 and
+# Ĥ_0 = 2 + 0.5 (2·0.75·2 + 2.5·3) = 7.25. Terminal end: ∇̂_1 = 0.5, Ĥ_1 = 1; D_1 = 2.25, H̃_1 = 1.5,
+# ∇̂_0 = 1 + 0.5·2.25·2 = 3.25, Ĥ_0 = 2 + 0.5 (2·1.5·2 + 2.25·3) = 8.375.
+@pytest.mark.parametrize(
+    "terminal, slopes, curvatures", [(False, [3.5, 1.0], [7.25, -0.5]), (True, [3.25, 0.5], [8.375, 1.0])]
+)
+def test_curvature_golden_two_step_episode(terminal, slopes, curvatures):
+    col = lambda *v: torch.tensor(v).reshape(2, 1)  # noqa: E731
+    g, G = col(4.0, 1.0), col(2.0, -2.0).unsqueeze(-1)
+    rho, rho2 = col(1.0, 0.5), col(2.0, 1.0).unsqueeze(-1)
+    jac, hess = col(2.0, 1.0).unsqueeze(-1), col(3.0, -1.0)[..., None, None]
+    done = torch.tensor([[False], [True]])
+    terminated = done if terminal else torch.zeros_like(done)
+    slope, curvature = F.td_lambda_curvature_estimate(0.5, 0.5, g, G, rho, rho2, jac, hess, done, terminated)
+    torch.testing.assert_close(slope.squeeze(-1), torch.tensor(slopes))
+    torch.testing.assert_close(curvature.reshape(2), torch.tensor(curvatures))
+
+
+def _curvature_inputs(models, q, s0, actions):
+    """The explanation of the trajectory ``models`` generate from ``s0`` with second derivatives,
+    and the bootstrap's slope and Hessian at every next state (greedy actions held)."""
+    states, _, _ = model_trajectory(models, s0, actions)
+    states = states.detach()
+    _, _, jac, rho, hess, rho2 = F.model_curvature_explanation(models, states[:-1], torch.tensor(actions))
+    _, best, g = next_value_grads(q, states)
+    G = torch.stack([torch.autograd.functional.hessian(lambda s, b=b: q(s)[b], x) for x, b in zip(states[1:], best)])
+    return states, best, g, G, rho, rho2, jac, hess
+
+
+@pytest.mark.parametrize("angle_dims", [(), (1,)])
+@pytest.mark.parametrize("lmbda", [0.0, 0.5, 1.0])
+@pytest.mark.parametrize("terminal", [True, False])
+def test_curvature_equals_the_hessian_of_the_unrolled_target(lmbda, terminal, angle_dims):
+    # Every step's Ĥ_t is the Hessian of its own λ-return unrolled through the (tanh) simulator,
+    # bootstrapped by a Q of nonzero curvature; the slope is E5's.
+    models, q, gamma, actions = random_theory(seed=3, angle_dims=angle_dims), q_network(seed=4), 0.8, [2, 0, 1, 1]
+    states, best, g, G, rho, rho2, jac, hess = _curvature_inputs(models, q, torch.tensor([0.2, -0.6, 0.4],
+                                                                                        dtype=torch.float64), actions)
+    assert G.abs().max() > 1e-2  # the bootstrap is curved
+    T = len(actions)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    terminated = done if terminal else torch.zeros_like(done)
+    slope, curvature = F.td_lambda_curvature_estimate(gamma, lmbda, g, G, rho, rho2, jac, hess, done, terminated)
+    torch.testing.assert_close(slope, F.td_lambda_slope_estimate(gamma, lmbda, g, rho, jac, done, terminated))
+    for t in range(T):
+        target = lambda s, t=t: composite_target(models, q, s, actions[t:], best[t:], gamma, lmbda, terminal)  # noqa: E731
+        torch.testing.assert_close(curvature[t], torch.autograd.functional.hessian(target, states[t]))
+        torch.testing.assert_close(curvature[t], curvature[t].mT)
+
+
+def test_curvature_episodes_back_to_back_and_batched_equal_each_alone():
+    torch.manual_seed(0)
+    T, d = 40, 3  # long enough for the episode-by-episode layout
+    g, rho = torch.randn(T, d, dtype=torch.float64), torch.randn(T, d, dtype=torch.float64)
+    G, rho2, jac = (torch.randn(T, d, d, dtype=torch.float64) for _ in range(3))
+    hess = torch.randn(T, d, d, d, dtype=torch.float64)
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[[9, 25, 39]] = True
+    terminated = torch.zeros_like(done)
+    terminated[25] = True
+    whole = F.td_lambda_curvature_estimate(0.8, 0.7, g, G, rho, rho2, jac, hess, done, terminated)
+    for start, end in ((0, 10), (10, 26), (26, 40)):
+        alone = F.td_lambda_curvature_estimate(0.8, 0.7, *(x[start:end] for x in (g, G, rho, rho2, jac, hess, done,
+                                                                               terminated)))  # fmt: skip
+        for w, a in zip(whole, alone):
+            torch.testing.assert_close(w[start:end], a)
+    # [B, T] with time at dim 1 equals each row alone
+    batched = F.td_lambda_curvature_estimate(0.8, 0.7, *(torch.stack([x, x.flip(0)]) for x in (g, G, rho, rho2, jac,
+                                             hess, done, terminated)), time_dim=1)  # fmt: skip
+    torch.testing.assert_close(batched[1][0], whole[1])
+
+
+def test_curvature_of_a_linear_quadratic_system_is_the_value_hessian():
+    # s' = A s, r̂ = −sᵀ R s, V(s) = −sᵀ P s with P = R + γ Aᵀ P A (the discounted Lyapunov
+    # equation): V is the true value of the fixed actions, so every λ-return has V's Hessian −2P
+    # at every step of a cut episode, whatever λ.
+    from scipy.linalg import solve_discrete_lyapunov
+
+    torch.manual_seed(5)
+    d, T, gamma = 3, 6, 0.9
+    A = torch.randn(d, d, dtype=torch.float64) * 0.4
+    R = torch.randn(d, d, dtype=torch.float64)
+    R = R @ R.T + torch.eye(d, dtype=torch.float64)
+    P = torch.from_numpy(solve_discrete_lyapunov(math.sqrt(gamma) * A.T.numpy(), R.numpy()))
+    s = [torch.randn(d, dtype=torch.float64)]
+    for _ in range(T):
+        s.append(A @ s[-1])
+    s = torch.stack(s)
+    rep = lambda x: x.expand(T, *x.shape)  # noqa: E731
+    g = -2 * s[1:] @ P  # ∇V at s_{t+1} (P symmetric)
+    rho = -2 * s[:-1] @ R
+    done = torch.zeros(T, 1, dtype=torch.bool)
+    done[-1] = True
+    for lmbda in (0.0, 0.5, 1.0):
+        slope, curvature = F.td_lambda_curvature_estimate(
+            gamma, lmbda, g, rep(-2 * P), rho, rep(-2 * R), rep(A), torch.zeros(T, d, d, d, dtype=torch.float64),
+            done, torch.zeros_like(done),
+        )  # fmt: skip
+        torch.testing.assert_close(curvature, rep(-2 * P))
+        torch.testing.assert_close(slope, -2 * s[:-1] @ P)
+
+
+def test_input_hessian_equals_autograd():
+    q = q_network(seed=6)
+    obs = torch.randn(5, 3, dtype=torch.float64)
+    f = lambda s: q(s)[..., 1:2]  # noqa: E731
+    value, slope, hessian = F.input_hessian(f, obs)
+    for i in range(len(obs)):
+        torch.testing.assert_close(hessian[i], torch.autograd.functional.hessian(lambda s: f(s).sum(), obs[i]))
+        torch.testing.assert_close(slope[i], torch.func.grad(lambda s: f(s).sum())(obs[i]))
+    torch.testing.assert_close(value, f(obs))
+
+
+def test_model_curvature_explanation_matches_autograd_per_sample():
+    models = random_theory(seed=7, angle_dims=(1,))
+    obs, act = torch.randn(6, 3, dtype=torch.float64), torch.tensor([0, 1, 2, 2, 1, 0])
+    pred, rew, jac, rho, hess, rho2 = F.model_curvature_explanation(models, obs, act)
+    assert_second_derivatives_like_autograd(hess, rho2, models, obs, act)
+    torch.testing.assert_close((pred, rew, jac, rho), models.explain(obs, act))
+
+
+def test_curvature_bad_input_names_the_argument():
+    T, d = 3, 2
+    args = dict(next_state_value_grad=torch.zeros(T, d), next_state_value_hessian=torch.zeros(T, d, d),
+                reward_grad=torch.zeros(T, d), reward_hessian=torch.zeros(T, d, d),
+                model_jacobian=torch.zeros(T, d, d), model_hessian=torch.zeros(T, d, d, d),
+                done=torch.ones(T, 1, dtype=torch.bool), terminated=torch.zeros(T, 1, dtype=torch.bool))  # fmt: skip
+    for name, bad in (("next_state_value_hessian", torch.zeros(T, d)), ("reward_hessian", torch.zeros(T, d, 1)),
+                      ("model_hessian", torch.zeros(T, d, d))):  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            F.td_lambda_curvature_estimate(0.8, 0.7, **{**args, name: bad})
+    with pytest.raises(ValueError, match="model_hessian has NaN"):
+        F.td_lambda_curvature_estimate(0.8, 0.7, **{**args, "model_hessian": torch.full((T, d, d, d), math.nan)})

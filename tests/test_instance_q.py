@@ -561,3 +561,97 @@ def test_a_filled_memory_refuses_nan_and_inf_queries_on_either_path(monkeypatch,
         query[-1, 2] = bad
         with pytest.raises(ValueError, match="observation has NaN or inf"):
             q.evaluate(query)
+
+
+# --------------------------------------------------------------------------------- curvature
+
+
+def curved_memory_of(points, f, grad, hessian, weight=1.0, curvature_weight=1.0, **kwargs):
+    q = LocalQuadraticQ(points.shape[-1], 1, curvature=True, **kwargs)
+    n = len(points)
+    q.add(points, torch.zeros(n, dtype=torch.long), f(points)[:, None], grad(points), torch.full((n, 1), weight),
+          hessian.expand(n, *hessian.shape), torch.full((n, 1), curvature_weight))  # fmt: skip
+    return q
+
+
+def _quadratic_hessian(d=4, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    A = torch.randn(d, d, generator=gen)
+    return A + A.T
+
+
+@pytest.mark.parametrize("scale", [1.0, (0.3, 1.0, 2.0, 0.5)])
+def test_curvature_targets_recover_a_quadratic_anywhere_with_three_neighbours(scale):
+    # where values and slopes of three points fix a quadratic only on their affine span (the test
+    # above), the curvature targets fix the rest: exact off the span, its Hessian too, in any metric
+    f, grad = random_quadratic()
+    H = _quadratic_hessian()
+    points = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
+    q = curved_memory_of(points, f, grad, H, neighbours=3, inductive_neighbours=3, ridge=1e-9, linear_ridge=1e-12,
+                         feature_scale=torch.tensor(scale))  # fmt: skip
+    off = torch.randn(20, 4, generator=torch.Generator().manual_seed(3))
+    value, gradient, hessian = q.evaluate_with_curvature(off)
+    torch.testing.assert_close(value[:, 0], f(off), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(gradient[:, 0], grad(off), atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(hessian[:, 0], H.expand(20, 4, 4), atol=1e-3, rtol=1e-4)
+    # the value network writes the Hessian for the estimator
+    out = q.as_value_network()(TensorDict({"observation": off}, batch_size=[20]))
+    torch.testing.assert_close(out[keys.ACTION_VALUE_HESSIAN], hessian)
+
+
+def test_untrusted_curvature_is_the_slopes_only_fit():
+    # curvature weight 0: the fit is the slopes-only one (the same neighbours, ridge and metric)
+    gen = torch.Generator().manual_seed(8)
+    states = torch.randn(60, 4, generator=gen)
+    actions = torch.randint(0, 3, (60,), generator=gen)
+    values, slopes, weights = torch.randn(60, 1, generator=gen), torch.randn(60, 4, generator=gen), torch.rand(60, 1)
+    plain = LocalQuadraticQ(4, 3, inductive_neighbours=9)
+    curved = LocalQuadraticQ(4, 3, inductive_neighbours=9, curvature=True)
+    plain.add(states, actions, values, slopes, weights)
+    curved.add(states, actions, values, slopes, weights, torch.randn(60, 4, 4, generator=gen), torch.zeros(60, 1))
+    queries = torch.randn(25, 4, generator=gen)
+    for got, want in zip(curved.evaluate(queries), plain.evaluate(queries)):
+        torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-6)
+    assert curved.evaluate(queries[:1])[0].shape == (1, 3)  # a single query: the batched path, same shapes
+
+
+def test_curvature_kept_fits_follow_new_curvature_weights():
+    # re-targeting with new curvature weights invalidates the kept fits, as new slope weights do
+    gen = torch.Generator().manual_seed(9)
+    n = 50
+    states, actions = torch.randn(n, 4, generator=gen), torch.randint(0, 2, (n,), generator=gen)
+    args = [torch.randn(n, 1, generator=gen), torch.randn(n, 4, generator=gen), torch.ones(n, 1)]
+    curv = torch.randn(n, 4, 4, generator=gen)
+    curv = curv + curv.mT
+    kept = LocalQuadraticQ(4, 2, curvature=True)
+    fresh = LocalQuadraticQ(4, 2, curvature=True, cache_size=0)
+    queries = torch.randn(30, 4, generator=gen)
+    for q in (kept, fresh):
+        q.add(states, actions, *args, curv, torch.zeros(n, 1))
+        q.evaluate_with_curvature(queries)
+        q.set_targets(*args, curv, torch.rand(n, 1, generator=torch.Generator().manual_seed(1)))
+    for got, want in zip(kept.evaluate_with_curvature(queries), fresh.evaluate_with_curvature(queries)):
+        torch.testing.assert_close(got, want)
+    state = kept.state_dict()
+    assert {"curvatures", "curvature_weights"} <= set(state)
+    loaded = LocalQuadraticQ(4, 2, curvature=True)
+    loaded.load_state_dict(state)
+    torch.testing.assert_close(loaded.evaluate_with_curvature(queries)[2], fresh.evaluate_with_curvature(queries)[2])
+
+
+def test_curvature_bad_input():
+    plain, curved = LocalQuadraticQ(2, 1), LocalQuadraticQ(2, 1, curvature=True)
+    base = (torch.zeros(3, 2), torch.zeros(3, dtype=torch.long), torch.zeros(3, 1), torch.zeros(3, 2), torch.ones(3, 1))
+    with pytest.raises(ValueError, match="without curvature=True"):
+        plain.add(*base, torch.zeros(3, 2, 2), torch.ones(3, 1))
+    with pytest.raises(ValueError, match="needs curvature_target"):
+        curved.add(*base)
+    with pytest.raises(ValueError, match=r"curvature_target must have shape \(3, 2, 2\)"):
+        curved.add(*base, torch.zeros(3, 2), torch.ones(3, 1))
+    with pytest.raises(ValueError, match="curvature_weight must be non-negative"):
+        curved.add(*base, torch.zeros(3, 2, 2), -torch.ones(3, 1))
+    with pytest.raises(ValueError, match="curvature_target has NaN"):
+        curved.add(*base, torch.full((3, 2, 2), math.nan), torch.ones(3, 1))
+    with pytest.raises(RuntimeError, match="curvature=True"):
+        plain.evaluate_with_curvature(torch.zeros(1, 2))
+    assert curved.evaluate_with_curvature(torch.zeros(4, 2))[2].shape == (4, 1, 2, 2)  # empty memory: zeros

@@ -13,6 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from ebnn_rl import keys
+from ebnn_rl.models import ActionModels
 from recipes.run.learners import LocalQuadraticLearner, stored
 
 CONFIG = Path(__file__).resolve().parents[1] / "recipes" / "config"
@@ -120,3 +121,27 @@ def test_the_neural_policy_reads_the_network_it_is_told_to(act_with):
         other = MLPLearner(cfg, env.action_spec)
         learner.load_state_dict(other.state_dict())
         torch.testing.assert_close(learner.action_values(obs), other.action_values(obs))
+
+
+@pytest.mark.parametrize("learner", ["local_quadratic", "mlp"])
+def test_the_curvature_options_reach_the_explainer_the_weighting_and_the_learner(learner):
+    # learner=<name>_curvature: the explanation carries the models' Hessians, the weighting C_t²,
+    # and the learner fits curvature targets with the kept weight; <name> alone has none of it
+    from envs.torchrl_env import make_env
+    from recipes.run.build import make_explain, make_learner
+
+    action_spec = make_env(seed=0).action_spec
+    for name, on in ((learner, False), (f"{learner}_curvature", True)):
+        with initialize_config_dir(config_dir=str(CONFIG), version_base="1.3"):
+            cfg = compose("train", overrides=[f"learner={name}"])
+        explainer, weighting = make_explain(cfg, theory=ActionModels(4, 5))
+        assert explainer.curvature == on and weighting.curvature == on
+        built = make_learner(cfg, action_spec)
+        if learner == "mlp":
+            assert built.loss.curvature == on
+            assert built.loss.curvature_coef.item() == pytest.approx(cfg.learner.curvature_coef)
+            assert built.loss.value_estimator.curvature == on
+        else:
+            assert built.q.curvature == on and built.trainer.estimator.curvature == on
+            assert built.trainer.curvature_coef == cfg.learner.curvature_coef
+        assert (cfg.learner.curvature_coef > 0) == on

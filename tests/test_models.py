@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from _jacobians import assert_second_derivatives_like_autograd
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -325,3 +326,24 @@ def test_the_smallest_theory_is_a_model_not_a_constant():
     )
     models = ActionModels(4, 5, 12, angle_dims=ANGLES).fit(data, steps=1000, prior=prior)
     assert explanation_size(models, collect_transitions(100, seed=1))["jacobian_deviation"] > 0.05
+
+
+@pytest.mark.parametrize("hidden", [12, (6, 5)])
+@pytest.mark.parametrize("angle_dims", [(), (1, 3)])
+def test_explain_curvature_equals_autograd_hessians(hidden, angle_dims):
+    # the closed form (one hidden layer) and torch.func (deeper) against autograd, sample by sample
+    torch.manual_seed(0)
+    models = ActionModels(4, 3, hidden=hidden, angle_dims=angle_dims).double()
+    with torch.no_grad():
+        models.in_mean.normal_(0, 0.3)
+        models.out_std.uniform_(0.2, 0.5)
+        for b in models.biases:
+            b.normal_(0, 0.3)
+    obs, act = torch.randn(7, 4, dtype=torch.float64), torch.tensor([0, 2, 1, 2, 0, 1, 1])
+    nxt, rew, jac, rho, hess, rho2 = models.explain_curvature(obs, act)
+    for got, want in zip((nxt, rew, jac, rho), models.explain(obs, act)):
+        torch.testing.assert_close(got, want)
+    assert_second_derivatives_like_autograd(hess, rho2, models, obs, act)
+    # one-hot actions and a [B, T] batch give the same numbers
+    one_hot = torch.nn.functional.one_hot(act, 3)
+    torch.testing.assert_close(models.explain_curvature(obs.reshape(1, 7, 4), one_hot.reshape(1, 7, 3))[4][0], hess)

@@ -392,3 +392,83 @@ def test_reset_parameters_recursive():
     assert not torch.allclose(
         before["module", "0", "module", "0", "weight"], after["module", "0", "module", "0", "weight"]
     )
+
+
+# --------------------------------------------------------------------------------- curvature
+
+
+def curvature_batch(n=16, d=3, seed=0):
+    """Targets of the known quadratic value ``V(s) = sᵀ A s`` for one action: values, slopes and Hessians."""
+    gen = torch.Generator().manual_seed(seed)
+    A = torch.randn(d, d, generator=gen)
+    A = A + A.T
+    s = torch.randn(n, d, generator=gen)
+    return A, TensorDict({
+        "observation": s, "action": torch.zeros(n, dtype=torch.long),
+        keys.VALUE_TARGET: ((s @ A) * s).sum(-1, keepdim=True), keys.SLOPE_TARGET: 2 * s @ A,
+        keys.CURVATURE_TARGET: (2 * A).expand(n, d, d), keys.SLOPE_WEIGHT: torch.ones(n, 1),
+        keys.CURVATURE_WEIGHT: torch.rand(n, 1, generator=gen),
+    }, batch_size=[n])  # fmt: skip
+
+
+def mlp(d=3, seed=0):
+    torch.manual_seed(seed)
+    return torch.nn.Sequential(torch.nn.Linear(d, 32), torch.nn.Tanh(), torch.nn.Linear(32, 1))
+
+
+@pytest.mark.parametrize("input_gradient", ["backward", "forward"])
+def test_curvature_loss_is_the_weighted_hessian_vector_error(input_gradient):
+    _, td = curvature_batch()
+    net = mlp()
+    loss = given_loss(net, curvature_coef=0.5, input_gradient=input_gradient)
+    torch.manual_seed(7)
+    out = loss(td.clone())
+    torch.manual_seed(7)
+    v = torch.randn_like(td["observation"])
+    hv = torch.stack([torch.autograd.functional.hessian(lambda x: net(x)[0], x) @ u
+                      for x, u in zip(td["observation"], v)])  # fmt: skip
+    err = (hv - (td[keys.CURVATURE_TARGET] @ v[..., None]).squeeze(-1)).square().sum(-1)
+    torch.testing.assert_close(out["loss_curvature"], 0.5 * (td[keys.CURVATURE_WEIGHT].squeeze(-1) * err).mean())
+    torch.testing.assert_close(out["curvature_error"], err.mean())
+    out["loss_curvature"].backward()  # differentiable in the network's parameters
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters() if p.ndim == 2)
+    assert {"loss_curvature", "curvature_error"} <= set(loss.out_keys)
+    assert "loss_curvature" not in given_loss(mlp()).out_keys
+
+
+def test_a_curvature_loss_teaches_the_hessian_values_and_slopes_leave_open():
+    # Trained on values and slopes of V(s) = sᵀAs at a few states, a network's Hessian there is
+    # far from 2A; with the curvature loss it is close (the same steps, seed and data).
+    A, td = curvature_batch(n=6)
+    td[keys.CURVATURE_WEIGHT] = torch.ones(6, 1)
+    errors = {}
+    for coef in (0.0, 1.0):
+        net = mlp(seed=1)
+        loss = given_loss(net, curvature_coef=coef) if coef else given_loss(net)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+        torch.manual_seed(0)
+        for _ in range(400):
+            out = loss(td.clone())
+            opt.zero_grad()
+            sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+            opt.step()
+        H = torch.stack([torch.autograd.functional.hessian(lambda x, f=net: f(x)[0], x) for x in td["observation"]])
+        errors[coef] = (H - 2 * A).norm(dim=(-2, -1)).mean().item() / (2 * A).norm().item()
+    assert errors[1.0] < 0.25 < errors[0.0], errors
+
+
+def test_curvature_loss_with_the_default_estimator_and_bad_settings():
+    with pytest.raises(ValueError, match="curvature_coef needs slopes"):
+        EBNNLoss(mlp(), weighting="none", curvature_coef=1.0)
+    with pytest.raises(ValueError, match="curvature_coef"):
+        EBNNLoss(mlp(), curvature_coef=-1.0)
+    loss = EBNNLoss(mlp(4), curvature_coef=1.0, action_space="categorical")
+    assert loss.value_estimator.curvature  # the default estimator writes curvature targets
+    episode = explained_episode()
+    episode["action"] = torch.zeros(len(episode), dtype=torch.long)
+    with pytest.raises(KeyError, match="model_hessian"):
+        loss(episode)
+    episode[keys.MODEL_HESSIAN] = torch.zeros(len(episode), 4, 4, 4)
+    episode[keys.REWARD_HESSIAN] = torch.zeros(len(episode), 4, 4)
+    episode[keys.CURVATURE_WEIGHT] = episode[keys.SLOPE_WEIGHT].square()
+    assert torch.isfinite(loss(episode)["loss_curvature"])

@@ -292,6 +292,18 @@ def test_dyna_stores_imagined_episodes_after_each_real_one_and_resumes_exactly(t
     assert (ids[imagined] % 4 != 0).all() and (ids.diff() >= 0).all()  # 3 imagined after each real episode
 
 
+def test_the_curvature_learner_resumes_exactly_and_differs_from_slopes_only(local_run, tmp_path, theory_dir):
+    # the curvature targets reach the learner (its curve moves off slopes only), a resumed run is the run,
+    # and the same learner with curvature_coef=0 is the slopes-only recipe exactly
+    args = ["learner=local_quadratic_curvature", "evaluation.eval_every=2", "evaluation.test_starts=20",
+            "checkpoint_every=2", "logging.rerun=false"]  # fmt: skip
+    whole = resumes_exactly(tmp_path, theory_dir, args)
+    slopes = tmp_path / "slopes"
+    train(slopes, theory_dir, "episodes=6", *args, "learner.curvature_coef=0.0")
+    assert without_wall_time(metrics(whole)) != without_wall_time(metrics(slopes))
+    assert without_wall_time(metrics(slopes)) == without_wall_time(metrics(local_run))
+
+
 def test_a_gated_planner_trusting_nothing_is_ebnn_exactly(local_run, tmp_path, theory_dir):
     # no step's error is below e_gate: c = 0 everywhere, the lookahead is never asked and Dyna
     # draws nothing, so the run (random numbers included) is the plain EBNN run

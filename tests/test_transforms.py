@@ -12,7 +12,8 @@ from torchrl.envs import Compose, StepCounter, TransformedEnv
 from ebnn_rl import functional as F
 from ebnn_rl import keys
 from ebnn_rl.models import ActionModels
-from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer, WholeEpisodes
+from ebnn_rl.state_action_model import StateActionModel
+from ebnn_rl.transforms import AccuracyWeighting, ModelJacobianExplainer, StateActionExplainer, WholeEpisodes
 from envs.torchrl_env import make_env
 from envs.transitions import collect_transitions
 
@@ -280,3 +281,49 @@ def test_state_action_explainer_on_a_padded_continuous_rollout():
         explain(batch.clone().set("action", batch["action"].long()))
     with pytest.raises(TypeError, match="discrete actions"):
         StateActionExplainer(ActionModels(4, 5), max_prediction_error=0.5)
+
+
+# --------------------------------------------------------------------------------- curvature
+
+
+def test_explainer_with_curvature_writes_the_models_second_derivatives():
+    torch.manual_seed(0)
+    models = ActionModels(4, 5, angle_dims=(1, 3))
+    td = TensorDict({"observation": torch.randn(2, 6, 4), "action": torch.randint(0, 5, (2, 6)),
+                     "next": {"observation": torch.randn(2, 6, 4), "reward": torch.randn(2, 6, 1)}},
+                    batch_size=[2, 6])  # fmt: skip
+    out = ModelJacobianExplainer(models, max_prediction_error=1.0, curvature=True)(td.clone())
+    plain = ModelJacobianExplainer(models, max_prediction_error=1.0)(td.clone())
+    *_, hess, rho2 = models.explain_curvature(td["observation"], td["action"])
+    torch.testing.assert_close(out[keys.MODEL_HESSIAN], hess)
+    torch.testing.assert_close(out[keys.REWARD_HESSIAN], rho2)
+    for key in keys.EXPLANATION:  # the first-order explanation is unchanged
+        torch.testing.assert_close(out[key], plain[key])
+    assert keys.MODEL_HESSIAN not in plain.keys(True)
+    # any model: by torch.func, the same numbers
+    generic = ModelJacobianExplainer(lambda s, a: models(s, a), max_prediction_error=1.0, angle_dims=(1, 3),
+                                     curvature=True)(td.clone())  # fmt: skip
+    torch.testing.assert_close(generic[keys.MODEL_HESSIAN], hess, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(F.model_curvature_explanation(models, td["observation"], td["action"])[5], rho2,
+                               atol=1e-5, rtol=1e-4)  # fmt: skip
+
+
+def test_curvature_weight_is_the_slope_weight_squared():
+    td = TensorDict({keys.ACCURACY: torch.tensor([[0.9], [0.5], [1.0]]),
+                     "next": {"done": torch.tensor([[False], [False], [True]])}}, batch_size=[3])  # fmt: skip
+    out = AccuracyWeighting("lob", curvature=True)(td.clone())
+    torch.testing.assert_close(out[keys.SLOPE_WEIGHT], torch.tensor([[0.45], [0.5], [1.0]]))
+    torch.testing.assert_close(out[keys.CURVATURE_WEIGHT], torch.tensor([[0.45**2], [0.25], [1.0]]))
+    torch.testing.assert_close(AccuracyWeighting("lob", curvature=True, curvature_power=1)(td.clone())[
+        keys.CURVATURE_WEIGHT], out[keys.SLOPE_WEIGHT])  # fmt: skip
+    for mode, value in (("uniform", 1.0), ("none", 0.0)):
+        assert (AccuracyWeighting(mode, curvature=True)(td.clone())[keys.CURVATURE_WEIGHT] == value).all()
+    assert keys.CURVATURE_WEIGHT not in AccuracyWeighting("lob")(td.clone()).keys(True)
+    for bad in (0, -1.0, float("inf"), "2"):
+        with pytest.raises(ValueError, match="curvature_power"):
+            AccuracyWeighting("lob", curvature=True, curvature_power=bad)
+
+
+def test_state_action_explainer_refuses_curvature():
+    with pytest.raises(NotImplementedError, match="discrete actions"):
+        StateActionExplainer(StateActionModel(3, 2), max_prediction_error=1.0, curvature=True)

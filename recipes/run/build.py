@@ -23,7 +23,7 @@ from envs.evaluation import Evaluator
 from envs.navigation import NUM_ACTIONS
 from envs.torchrl_env import NavigationEnv, make_env
 from envs.transitions import collect_transitions
-from recipes.run.learners import LocalQuadraticLearner, MLPLearner
+from recipes.run.learners import LocalQuadraticLearner, MLPLearner, uses_curvature
 from recipes.theories import load_theory
 
 
@@ -91,8 +91,9 @@ def make_explain(cfg: DictConfig, theory) -> Compose:
         max_prediction_error=cfg.explain.max_prediction_error,
         state_scale=torch.tensor(list(cfg.explain.state_scale)),
         reward_scale=cfg.explain.reward_scale,
+        curvature=uses_curvature(cfg),
     )
-    return Compose(explainer, AccuracyWeighting(cfg.weighting))
+    return Compose(explainer, AccuracyWeighting(cfg.weighting, curvature=uses_curvature(cfg)))
 
 
 def make_replay_buffer(cfg: DictConfig, explain: Compose) -> TensorDictReplayBuffer:

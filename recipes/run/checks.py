@@ -162,6 +162,11 @@ def check_config(cfg: DictConfig) -> None:
 
 def _check_learner(c: _Checker) -> None:
     c.choice("learner.name", LEARNERS)
+    if c.get("learner.curvature_coef") is not None:
+        c.number("learner.curvature_coef", 0)
+        coef = c.get("learner.curvature_coef")
+        if isinstance(coef, int | float) and coef > 0 and c.get("weighting") == "none":
+            c.fail("learner.curvature_coef", "0 with weighting=none (curvature comes from the explanation)", coef)
     if c.get("learner.name") == "local_quadratic":
         near = c.integer("learner.neighbours", 1)
         c.integer("learner.inductive_neighbours", near or 1)

@@ -21,6 +21,12 @@ from envs.navigation import ANGLE_DIMS, NUM_ACTIONS, OBS_DIM
 LEARNERS = ("local_quadratic", "mlp")
 
 
+def uses_curvature(cfg: DictConfig) -> bool:
+    """Whether the learner fits curvature targets (``learner.curvature_coef > 0``): the explainer
+    then writes the models' second derivatives and the weighting the curvature weights."""
+    return float(cfg.learner.get("curvature_coef", 0.0)) > 0
+
+
 def stored(rb: TensorDictReplayBuffer) -> TensorDictBase:
     """Every stored transition in the order it was collected. Replay and resume rely on that
     order (episodes whole, oldest first), which a storage that has wrapped around no longer
@@ -52,8 +58,11 @@ class LocalQuadraticLearner:
             cache_size=c.get("cache_size", 8192),
             feature_scale=torch.tensor(list(c.feature_scale)),
             angle_dims=ANGLE_DIMS,
+            curvature=uses_curvature(cfg),
         )
-        self.trainer = LocalQuadraticReplay(self.q, gamma=cfg.gamma, lmbda=cfg.lmbda)
+        self.trainer = LocalQuadraticReplay(
+            self.q, gamma=cfg.gamma, lmbda=cfg.lmbda, curvature_coef=float(c.get("curvature_coef", 0.0))
+        )
         self.greedy = self.q.greedy_policy()
 
     def action_values(self, observation: torch.Tensor) -> torch.Tensor:
@@ -94,7 +103,10 @@ class MLPLearner:
             ),
         )
         actor = QValueActor(net, in_keys=[keys.OBSERVATION], spec=action_spec, action_space="one_hot")
-        self.loss = EBNNLoss(actor, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True)
+        self.loss = EBNNLoss(
+            actor, slope_coef=c.slope_coef, weighting=cfg.weighting, delay_value=True,
+            curvature_coef=c.get("curvature_coef", 0.0),
+        )  # fmt: skip
         self.loss.make_value_estimator(gamma=cfg.gamma, lmbda=cfg.lmbda)
         self.updater = SoftUpdate(self.loss, tau=c.tau)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=c.lr)
@@ -133,7 +145,7 @@ class MLPLearner:
         for _ in range(sweeps * self.updates):
             out = self.loss(rb.sample())
             self.optim.zero_grad(set_to_none=True)
-            (out["loss_value"] + out["loss_slope"]).backward()
+            sum(v for k, v in out.items() if k.startswith("loss_")).backward()
             self.optim.step()
             self.updater.step()
         data = stored(rb)

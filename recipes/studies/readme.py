@@ -128,8 +128,25 @@ def continuous_lines() -> list[str]:
     return lines
 
 
+def curvature_lines() -> list[str]:
+    """Curvature targets against slopes only at the two ends, per learner, and the one-sentence
+    answer to the paper's open question (d) over all nine theories (the curvature report's own)."""
+    from recipes.studies.curvature import report as curvature
+
+    baseline = [r for r in R.load_curves(RESULTS / "fig4_curves.csv") if r.weighting in ("lob", "none")]
+    runs = [*R.load_curves(RESULTS / "curvature_curves.csv"), *baseline]
+    scored = {c: R.scores(m, WINDOW) for c, m in R.group(runs, sort=True).items()}
+    rows = {(r["learner"], r["theory"]): r for r in curvature.comparisons(scored, REPS, full=False)}
+    lines = ["| curvature − slopes only (LOB*; areas IQM [95%]) | weakest theory (5/action) | best theory (8192) |",
+             "|---|---|---|"]  # fmt: skip
+    for learner, label in (("local_quadratic", "local quadratic Q"), ("mlp", "neural Q")):
+        ends = (rows[(learner, size)] for size in (5, 8192))
+        lines.append(f"| {label} | " + " | ".join(f"{r['verdict']}: {signed(r['vs_slopes'])}" for r in ends) + " |")
+    return [*lines, "", f"Open question (d). {curvature.answer(list(rows.values()))}"]
+
+
 def block() -> str:
-    body = [*fig4_lines(), "", *model_based_lines(), "", *continuous_lines()]
+    body = [*fig4_lines(), "", *model_based_lines(), "", *continuous_lines(), "", *curvature_lines()]
     return "\n".join([BEGIN, *body, END])
 
 

@@ -174,6 +174,12 @@ def sweep_groups(name: str) -> dict:
     return groups
 
 
+def curvature_condition(table: Table) -> tuple[Path, str, list[str]]:
+    """The condition a curvature tuning table tuned: its learner's curvature option
+    (``learner=local_quadratic_curvature``, ``learner=mlp_curvature``)."""
+    return CONFIG, "train", [f"learner={table.caption.split(',')[0].strip()}_curvature"]
+
+
 METHODS = {"optim": "td3", "ebnn": "ebnn", "dyna": "dyna", "mage": "mage"}
 
 
@@ -192,6 +198,7 @@ RESULTS = ROOT / "recipes" / "results"
 REPORTS = {
     RESULTS / "summary.md": discrete_condition,
     RESULTS / "model_based_tuning.md": discrete_condition,
+    RESULTS / "curvature.md": curvature_condition,
     RESULTS / "continuous" / "continuous.md": continuous_condition("navigation"),
     RESULTS / "continuous_point_mass" / "continuous.md": continuous_condition("point_mass"),
 }

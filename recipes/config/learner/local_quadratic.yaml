@@ -11,3 +11,4 @@ epsilon: 0.01
 bounded: true               # untrusted fits stay within their neighbours' values (an averager; see LocalQuadraticQ)
 feature_scale: [0.3, 1.0, 0.3, 1.0]   # (d_goal, θ_goal, d_obstacle, θ_obstacle)
 cache_size: 8192            # queries whose solved fits are kept for replay and evaluation (the same values; 0: none)
+curvature_coef: 0.0         # off: the quadratic term's fit to curvature targets (learner=local_quadratic_curvature turns it on)

@@ -8,3 +8,4 @@ slices: 16                  # [slices, T] batches from SliceSampler
 slice_len: 8
 tau: 0.05                   # SoftUpdate of the target network
 act_with: online            # online | target: the policy (acting, evaluation) reads the online or the target network
+curvature_coef: 0.0         # off: the curvature loss's weight (learner=mlp_curvature turns it on)
