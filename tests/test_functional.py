@@ -588,7 +588,7 @@ def test_curvature_equals_the_hessian_of_the_unrolled_target(lmbda, terminal, an
     torch.testing.assert_close(slope, F.td_lambda_slope_estimate(gamma, lmbda, g, rho, jac, done, terminated))
     for t in range(T):
         target = lambda s, t=t: composite_target(models, q, s, actions[t:], best[t:], gamma, lmbda, terminal)  # noqa: E731
-        torch.testing.assert_close(curvature[t], torch.autograd.functional.hessian(target, states[t]))
+        torch.testing.assert_close(curvature[t], torch.func.hessian(target)(states[t]))
         torch.testing.assert_close(curvature[t], curvature[t].mT)
 
 
