@@ -183,3 +183,41 @@ def test_every_interval_the_docs_give_is_in_the_committed_results(doc):
 
     missing = [t for t in _intervals((ROOT / "docs" / doc).read_text()) if not found(t)]
     assert not missing, f"docs/{doc} quotes intervals no committed result holds: {missing}"
+
+
+def _tuning_scores(report: Path, heading: str) -> tuple[list[str], list[str], str]:
+    """The settings, their scores in grid order and the kept setting of one ``### heading: ...`` table."""
+    (section,) = [s for s in report.read_text().split("\n### ")[1:] if s.startswith(heading + ":")]
+    header, _, *body = _table_rows(section)
+    (kept,) = [r[0] for r in body if r[header.index("kept")] == "yes"]
+    return [r[0] for r in body], [r[header.index("mean validation success")] for r in body], kept
+
+
+def test_the_curvature_docs_quote_the_committed_tuning_and_clock():
+    # docs/curvature.md's figures outside its interval table: the tuning scores (curvature's and
+    # slopes only's, same protocol), the kept settings and the study's wall time
+    doc = " ".join((ROOT / "docs" / "curvature.md").read_text().split())
+    results = ROOT / "recipes" / "results"
+    settings, scores, kept = _tuning_scores(results / "curvature.md", "local_quadratic, weighting=lob")
+    assert f"six values of `curvature_coef` ({settings[0]} to {settings[-1]})" in doc
+    assert f"scored between {min(scores)} and {max(scores)} on the validation starts" in doc
+    assert f"the one kept ({kept}) is the grid's low edge" in doc and kept == settings[0]
+    _, slopes, _ = _tuning_scores(results / "summary.md", "local_quadratic, weighting=lob")
+    assert f"which scored {max(slopes)} under the same protocol" in doc
+    settings, scores, kept = _tuning_scores(results / "curvature.md", "mlp, weighting=lob")
+    assert f"The neural Q kept {kept} of {' / '.join(settings)} ({', '.join(scores)}), where slopes only scored" in doc
+    _, slopes, _ = _tuning_scores(results / "summary.md", "mlp, weighting=lob")
+    assert f"where slopes only scored {max(slopes)}" in doc
+    rows = {(r[0], r[1]): r for r in _table_rows((results / "curvature.md").read_text())}
+    (censored,) = re.findall(r"\((\d+) censored\)", rows[("mlp", "510")][9])
+    assert f"where {censored} of its {rows[('mlp', '510')][2].split(',')[0]} curvature runs never reached 80%" in doc
+    lines = [line.split(" ", 2)[1:] for line in (results / "curvature_study_clock.txt").read_text().splitlines()]
+
+    def at(step: str) -> int:  # seconds of the day the study's clock line for ``step`` was printed
+        (clock,) = [t for t, text in lines if text.split(":")[0] == step]
+        return sum(int(x) * f for x, f in zip(clock.split(":"), (3600, 60, 1)))
+
+    total, tuning = at("done") - at("tuning"), at("reporting sweep") - at("tuning")
+    runs = at("report") - at("reporting sweep")
+    assert f"The study took {total // 60} min {total % 60} s on 2 cores" in doc
+    assert f"(tuning {tuning // 60} min, the 110 runs {runs // 60} min" in doc
