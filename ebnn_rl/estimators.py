@@ -179,7 +179,7 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
                 return F.input_gradient(best, observation.detach())
         obs = observation.detach().requires_grad_(grad)
         with context, torch.set_grad_enabled(grad):
-            action_value, action_value_grad = self._action_values(obs)
+            action_value, action_value_grad, _ = self._action_values(obs)
             value, best = action_value.max(-1, keepdim=True)
             if not grad:
                 return value.detach(), None
@@ -200,21 +200,16 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         obs = observation.detach()
         with context, torch.no_grad():
             if self._writes_hessian():
-                out = self._network_out(obs)
-                action_value = out.get(self.tensor_keys.action_value)
+                action_value, grads, hessians = self._action_values(obs)
                 value, best = action_value.max(-1, keepdim=True)
-                grads = out.get(self.tensor_keys.action_value_grad)
-                hessians = out.get(self.tensor_keys.action_value_hessian)
                 slope = grads.gather(-2, best.unsqueeze(-1).expand(*best.shape, grads.shape[-1])).squeeze(-2)
                 index = best[..., None, None].expand(*best.shape, *hessians.shape[-2:])
                 return value, slope, hessians.gather(-3, index).squeeze(-3)
-            best = self._action_values(obs)[0].argmax(-1, keepdim=True)  # a* held: the Hessian of its branch
-            chosen = lambda o: self._action_values(o)[0].gather(-1, best)  # noqa: E731
             if torch.compiler.is_compiling():  # autograd.grad inside a compiled region breaks the graph
-                return F.input_hessian(chosen, obs)
+                return F.input_hessian(lambda o: self._action_values(o)[0].max(-1, keepdim=True).values, obs)
             with torch.enable_grad():  # reverse over reverse, d + 1 backward passes: 14x faster than forward mode
                 x = obs.requires_grad_(True)
-                value = chosen(x)
+                value = self._action_values(x)[0].max(-1, keepdim=True).values  # the greedy branch's value
                 (slope,) = torch.autograd.grad(value.sum(), x, create_graph=True)
                 entries = range(x.shape[-1])
                 columns = [torch.autograd.grad(slope[..., j].sum(), x, retain_graph=True, allow_unused=True,
@@ -225,10 +220,6 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
     def _writes_hessian(self) -> bool:
         """Whether the value network writes its own ``action_value_hessian``."""
         return self.tensor_keys.action_value_hessian in getattr(self.value_network, "out_keys", ())
-
-    def _network_out(self, obs: torch.Tensor) -> TensorDictBase:
-        in_key, _ = network_keys(self.value_network, self.tensor_keys.observation, self.tensor_keys.action_value)
-        return self.value_network(TensorDict({in_key: obs}, batch_size=obs.shape[:-1]))
 
     def _load_from_state_dict(self, *args, **kwargs):
         super()._load_from_state_dict(*args, **kwargs)
@@ -245,6 +236,7 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
         return self.tensor_keys.action_value_grad in out_keys
 
     def _action_values(self, obs: torch.Tensor):
+        """``Q(s, ·)`` ``[*B, A]``, and the network's own gradients and Hessians if it writes them (else ``None``)."""
         k = self.tensor_keys
         net = self.value_network
         if isinstance(net, TensorDictModuleBase):
@@ -253,8 +245,8 @@ class TDLambdaSlopeEstimator(ValueEstimatorBase):
             action_value = out.get(out_key, None)
             if action_value is None:
                 raise KeyError(f"the value network wrote no {out_key!r} (its out_keys: {net.out_keys})")
-            return action_value, out.get(k.action_value_grad, None)
-        return net(obs), None
+            return action_value, out.get(k.action_value_grad, None), out.get(k.action_value_hessian, None)
+        return net(obs), None, None
 
     def _get(self, tensordict: TensorDictBase, key: NestedKey) -> torch.Tensor:
         return require(tensordict, key, self)

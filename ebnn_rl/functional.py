@@ -310,14 +310,18 @@ def model_explanation(model, observation: torch.Tensor, action: torch.Tensor):
     with torch.no_grad():  # forward-mode tangents still flow; no graph into the model's parameters
         columns = [torch.func.jvp(lambda s: model(s, action), (obs,), (_basis(obs, j),)) for j in range(obs.shape[-1])]
     (next_obs, reward), _ = columns[0]
+    _check_model_outputs(next_obs, reward, obs)
+    jac = torch.stack([tangent[0] for _, tangent in columns], dim=-1)  # column j: ∂ŝ'/∂s_j
+    rho = torch.cat([tangent[1] for _, tangent in columns], dim=-1)
+    return next_obs, reward, jac, rho
+
+
+def _check_model_outputs(next_obs: torch.Tensor, reward: torch.Tensor, obs: torch.Tensor) -> None:
     if next_obs.shape != obs.shape or reward.shape != (*obs.shape[:-1], 1):
         raise ValueError(
             f"the model must return next observations {tuple(obs.shape)} and rewards {(*obs.shape[:-1], 1)}, "
             f"got {tuple(next_obs.shape)} and {tuple(reward.shape)}"
         )
-    jac = torch.stack([tangent[0] for _, tangent in columns], dim=-1)  # column j: ∂ŝ'/∂s_j
-    rho = torch.cat([tangent[1] for _, tangent in columns], dim=-1)
-    return next_obs, reward, jac, rho
 
 
 def state_action_explanation(model, observation: torch.Tensor, action: torch.Tensor):
@@ -344,11 +348,7 @@ def state_action_explanation(model, observation: torch.Tensor, action: torch.Ten
         state_cols = [torch.func.jvp(model, (obs, act), (_basis(obs, j), zero_a))[1] for j in range(obs.shape[-1])]
         action_cols = [torch.func.jvp(model, (obs, act), (zero_s, _basis(act, k)))[1] for k in range(act.shape[-1])]
         next_obs, reward = model(obs, act)
-    if next_obs.shape != obs.shape or reward.shape != (*obs.shape[:-1], 1):
-        raise ValueError(
-            f"the model must return next observations {tuple(obs.shape)} and rewards {(*obs.shape[:-1], 1)}, "
-            f"got {tuple(next_obs.shape)} and {tuple(reward.shape)}"
-        )
+    _check_model_outputs(next_obs, reward, obs)
 
     def columns(cols):  # [*B, d, n] and [*B, n] from n (∂ŝ', ∂r̂) tangents
         return torch.stack([c[0] for c in cols], dim=-1), torch.cat([c[1] for c in cols], dim=-1)
@@ -404,12 +404,14 @@ def input_hessian(f, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
     ``e_j`` (``d`` passes of ``d`` passes, every sample at once; ``f`` must treat samples
     independently). The bootstrap's curvature ``∇²V(s_{t+1})`` of
     :func:`td_lambda_curvature_estimate`. Returns ``[*B, 1]``, ``[*B, d]``, ``[*B, d, d]``."""
-    q, slope = input_gradient(f, observation)
-    columns = [
-        torch.func.jvp(lambda s: input_gradient(f, s)[1], (observation,), (_basis(observation, j),))[1]
-        for j in range(observation.shape[-1])
-    ]
-    hessian = torch.stack(columns, dim=-1)
+    def slope_and_value(s):  # the slope, differentiated along e_j; the value rides along as aux
+        q, slope = input_gradient(f, s)
+        return slope, q
+
+    columns = [torch.func.jvp(slope_and_value, (observation,), (_basis(observation, j),), has_aux=True)
+               for j in range(observation.shape[-1])]  # fmt: skip
+    slope, _, q = columns[0]
+    hessian = torch.stack([column for _, column, _ in columns], dim=-1)
     return q, slope, 0.5 * (hessian + hessian.mT)  # symmetric up to rounding: made exactly so
 
 

@@ -275,14 +275,14 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             result["slope_weight"] = torch.zeros_like(value_sq)
             return result, value_sq.detach().unsqueeze(-1)
         slope_sq = (slope - slope_target).square().sum(-1)
-        weight = self._slope_weight(data, slope_sq)
+        weight = self._trust(data, self.tensor_keys.slope_weight, slope_sq)
         result["loss_slope"] = self.slope_coef * self._reduce_loss(weight * slope_sq, data, weights=weights)
         result["slope_error"] = slope_sq.detach()
         result["slope_weight"] = weight.detach()
         priority = value_sq + self.slope_coef * weight * slope_sq
         if curved is not None:
             curved_sq = (curved - (curvature_target @ direction.unsqueeze(-1)).squeeze(-1)).square().sum(-1)
-            u = self._curvature_weight(data, curved_sq)
+            u = self._trust(data, self.tensor_keys.curvature_weight, curved_sq)
             result["loss_curvature"] = self.curvature_coef * self._reduce_loss(u * curved_sq, data, weights=weights)
             result["curvature_error"] = curved_sq.detach()
             priority = priority + self.curvature_coef * u * curved_sq
@@ -308,17 +308,10 @@ class EBNNLoss(_checks.CheckedWeights, LossModule):
             return action_value.gather(-1, action.argmax(-1, keepdim=True))
         return action_value.gather(-1, action_index(action, num_actions, lead).unsqueeze(-1))
 
-    def _slope_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
+    def _trust(self, tensordict: TensorDictBase, key: NestedKey, like: torch.Tensor) -> torch.Tensor:
+        """The slope (or curvature) weight at ``key`` in ``[0, 1]``, shaped as ``like``; 1 with ``"uniform"``."""
         if self.weighting == "uniform":
             return torch.ones_like(like)
-        key = self.tensor_keys.slope_weight
-        weight = _checks.unit_interval(key, self._get(tensordict, key), like.numel())
-        return weight.reshape(like.shape).to(like.dtype)
-
-    def _curvature_weight(self, tensordict: TensorDictBase, like: torch.Tensor) -> torch.Tensor:
-        if self.weighting == "uniform":
-            return torch.ones_like(like)
-        key = self.tensor_keys.curvature_weight
         weight = _checks.unit_interval(key, self._get(tensordict, key), like.numel())
         return weight.reshape(like.shape).to(like.dtype)
 
