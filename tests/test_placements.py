@@ -132,7 +132,10 @@ def test_a_batch_cut_mid_episode_is_refused():
 
 
 def collect(num_envs=2, frames_per_batch=30, batches=4, seed=6):
-    """TorchRL's frames-per-batch loop: each batch flattened with ``reshape(-1)``, as the DQN recipe does."""
+    """TorchRL's frames-per-batch loop: each batch flattened with ``reshape(-1)``, as the DQN recipe does.
+    The random policy draws from torch's global generator: seeded here, so the data do not depend
+    on which tests ran before in the same worker (env 0's cut last step once did)."""
+    torch.manual_seed(seed)
     make = (
         (lambda: make_env(seed=seed)) if num_envs == 1 else (lambda: SerialEnv(num_envs, lambda: make_env(seed=seed)))
     )
